@@ -19,15 +19,31 @@ the solution of the box QP ``min 1/2 k'Q_uu k + Q_u'k, lo <= k <= hi`` and the
 rows of ``K_n`` of the clamped controls are zero (control-limited DDP, Tassa,
 Mansard and Todorov 2014).  ``reg`` adds ``reg * I`` to ``Q_uu``
 (Levenberg-Marquardt regularization used by iLQR).
+
+Implementation.  With ``K`` zero on the clamped rows and, on the free rows
+``f``, ``K_f = -Q_uu,ff^{-1} Q_uz,f`` and ``(Q_uu k + Q_u)_f = 0`` (the box QP's
+optimality), the two updates above reduce exactly to::
+
+    P <- Q_zz - M'M,   M = L^{-1} Q_uz,f   (L L' = Q_uu,ff, so P stays symmetric),
+    p <- Q_z + Q_uz'k.
+
+The loop stacks ``[A B]`` and the stage cost ``[[Q, S'], [S, R]]`` so each stage
+costs a handful of small matrix products; for ``nu = 2`` (both drones) the
+Cholesky factor, the box QP and the inverse are scalar closed forms instead of
+LAPACK calls, which is what makes an ``N = 1000`` pass take milliseconds.
+``tests/test_riccati.py`` checks it against the plain recursion above
+(:func:`backward_pass_reference`).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["BackwardPassResult", "backward_pass", "box_qp", "NotPositiveDefinite"]
+__all__ = ["BackwardPassResult", "backward_pass", "backward_pass_reference", "box_qp",
+           "NotPositiveDefinite"]
 
 
 class NotPositiveDefinite(np.linalg.LinAlgError):
@@ -91,6 +107,43 @@ def box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     return x, clamped
 
 
+def _box_qp2(h11, h12, h22, g1, g2, lo1, lo2, hi1, hi2):
+    """Exact 2-variable box QP in scalars: ``(x1, x2, clamped1, clamped2)``.
+
+    The minimiser of a strictly convex quadratic on a rectangle is the
+    unconstrained one if it is inside, otherwise the best of the four edge
+    minimisers (each a clipped 1-D minimum), corners included.
+    """
+    det = h11 * h22 - h12 * h12
+    x1 = (h12 * g2 - h22 * g1) / det
+    x2 = (h12 * g1 - h11 * g2) / det
+    if lo1 <= x1 <= hi1 and lo2 <= x2 <= hi2:
+        return x1, x2, False, False
+    best = None
+    for b1 in (lo1, hi1):  # x1 on a bound, x2 free on the edge
+        y2 = min(max(-(g2 + h12 * b1) / h22, lo2), hi2)
+        f = 0.5 * h11 * b1 * b1 + h12 * b1 * y2 + 0.5 * h22 * y2 * y2 + g1 * b1 + g2 * y2
+        if best is None or f < best[0]:
+            best = (f, b1, y2)
+    for b2 in (lo2, hi2):
+        y1 = min(max(-(g1 + h12 * b2) / h11, lo1), hi1)
+        f = 0.5 * h11 * y1 * y1 + h12 * y1 * b2 + 0.5 * h22 * b2 * b2 + g1 * y1 + g2 * b2
+        if f < best[0]:
+            best = (f, y1, b2)
+    _, x1, x2 = best
+    gr1 = h11 * x1 + h12 * x2 + g1
+    gr2 = h12 * x1 + h22 * x2 + g2
+    tol = 1e-12
+    c1 = (x1 <= lo1 + tol and gr1 > 0.0) or (x1 >= hi1 - tol and gr1 < 0.0)
+    c2 = (x2 <= lo2 + tol and gr2 > 0.0) or (x2 >= hi2 - tol and gr2 < 0.0)
+    return x1, x2, c1, c2
+
+
+def _as_stack(X, N, shape):
+    X = np.asarray(X, float)
+    return np.broadcast_to(X, (N,) + shape) if X.shape == shape else X
+
+
 def backward_pass(A, B, Q, q, R, r, QN, qN, *, S=None, c=None, reg: float = 0.0,
                   du_lo=None, du_hi=None) -> BackwardPassResult:
     """Backward Riccati recursion with affine terms and optional control bounds.
@@ -106,6 +159,96 @@ def backward_pass(A, B, Q, q, R, r, QN, qN, *, S=None, c=None, reg: float = 0.0,
 
     Raises:
         NotPositiveDefinite: when ``Q_uu + reg I`` is not positive definite.
+    """
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    N, nx, nu = B.shape
+    if nu != 2:
+        return backward_pass_reference(A, B, Q, q, R, r, QN, qN, S=S, c=c, reg=reg,
+                                       du_lo=du_lo, du_hi=du_hi)
+    bounded = du_lo is not None
+    if bounded != (du_hi is not None):
+        raise ValueError("give both du_lo and du_hi, or neither")
+    nz = nx + nu
+    # Stacked stage data: AB = [A B] [N, nx, nz], W = [[Q, S'], [S, R + reg I]], w = [q; r].
+    AB = np.concatenate([A, B], axis=2)
+    ABt = np.ascontiguousarray(AB.transpose(0, 2, 1))
+    W = np.zeros((N, nz, nz))
+    W[:, :nx, :nx] = Q
+    W[:, nx:, nx:] = R
+    if S is not None:
+        S = np.asarray(S, float)
+        W[:, nx:, :nx] = S
+        W[:, :nx, nx:] = S.transpose(0, 2, 1)
+    w = np.concatenate([_as_stack(q, N, (nx,)), _as_stack(r, N, (nu,))], axis=1)
+    if bounded:
+        lo = np.asarray(du_lo, float).tolist()
+        hi = np.asarray(du_hi, float).tolist()
+    cs = None if c is None else np.asarray(c, float)
+    K = np.zeros((N, nu, nx))
+    k = np.zeros((N, nu))
+    P = np.empty((N + 1, nx, nx))
+    p = np.empty((N + 1, nx))
+    clamped = np.zeros((N, nu), dtype=bool)
+    P[N] = QN
+    p[N] = qN
+    Pn, pn = P[N], p[N]
+    d1 = d2 = 0.0
+    sqrt = math.sqrt
+    for n in range(N - 1, -1, -1):
+        if cs is not None:
+            pn = pn + Pn @ cs[n]
+        H = W[n] + ABt[n] @ (Pn @ AB[n])
+        g = w[n] + ABt[n] @ pn
+        Quz = H[nx:, :nx]
+        (h11, h12), (_, h22) = H[nx:, nx:].tolist()
+        h11 += reg
+        h22 += reg
+        g1, g2 = g[nx:].tolist()
+        # Cholesky of the 2x2 Q_uu in scalars (also the positive-definiteness test).
+        if not h11 > 0.0:
+            raise NotPositiveDefinite(n)
+        l11 = sqrt(h11)
+        l21 = h12 / l11
+        s22 = h22 - l21 * l21
+        if not s22 > 0.0:
+            raise NotPositiveDefinite(n)
+        if bounded:
+            k1, k2, c1, c2 = _box_qp2(h11, h12, h22, g1, g2, lo[n][0], lo[n][1], hi[n][0], hi[n][1])
+            clamped[n] = (c1, c2)
+        else:
+            det = h11 * h22 - h12 * h12
+            k1 = (h12 * g2 - h22 * g1) / det
+            k2 = (h12 * g1 - h11 * g2) / det
+            c1 = c2 = False
+        Kn = K[n]
+        if not c1 and not c2:
+            l22 = sqrt(s22)
+            # M = L^{-1} Q_uz; K = -L^{-T} M
+            M = np.array(((1.0 / l11, 0.0), (-l21 / (l11 * l22), 1.0 / l22))) @ Quz
+            Kn[:] = np.array(((-1.0 / l11, l21 / (l11 * l22)), (0.0, -1.0 / l22))) @ M
+            Pnew = H[:nx, :nx] - M.T @ M
+        elif c1 and c2:
+            Pnew = H[:nx, :nx]
+        else:
+            i, hii = (1, h22) if c1 else (0, h11)
+            m = Quz[i] / sqrt(hii)
+            Kn[i] = m / -sqrt(hii)
+            Pnew = H[:nx, :nx] - np.outer(m, m)
+        k[n] = (k1, k2)
+        Pn = P[n] = Pnew
+        pn = p[n] = g[:nx] + k1 * Quz[0] + k2 * Quz[1]
+        d1 += k1 * g1 + k2 * g2
+        d2 += 0.5 * (h11 * k1 * k1 + 2.0 * h12 * k1 * k2 + h22 * k2 * k2)
+    return BackwardPassResult(K=K, k=k, P=P, p=p, expected_decrease=(d1, d2), clamped=clamped)
+
+
+def backward_pass_reference(A, B, Q, q, R, r, QN, qN, *, S=None, c=None, reg: float = 0.0,
+                            du_lo=None, du_hi=None) -> BackwardPassResult:
+    """The plain recursion of the module docstring, one LAPACK call per stage.
+
+    Same arguments and result as :func:`backward_pass`; any ``nu``.  It is the
+    slow, obviously-correct reference the fast path is tested against.
     """
     A = np.asarray(A, float)
     B = np.asarray(B, float)
