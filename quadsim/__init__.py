@@ -18,10 +18,10 @@ import importlib
 __version__ = "0.1.0"
 
 _LAZY = {
-    "scenario": ("quadsim.scenario", "scenario"),
-    "scenario_names": ("quadsim.scenario", "scenario_names"),
-    "Scenario": ("quadsim.scenario", "Scenario"),
-    "UnknownScenario": ("quadsim.scenario", "UnknownScenario"),
+    "scenario": ("quadsim.scenarios", "scenario"),
+    "scenario_names": ("quadsim.scenarios", "scenario_names"),
+    "Scenario": ("quadsim.scenarios", "Scenario"),
+    "UnknownScenario": ("quadsim.scenarios", "UnknownScenario"),
     "simulate": ("quadsim.sim", "simulate"),
     "SimulationError": ("quadsim.sim", "SimulationError"),
     "ControllerError": ("quadsim.sim", "ControllerError"),

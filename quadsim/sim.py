@@ -58,7 +58,7 @@ def _check_command(u, nu: int, i: int):
 
 def simulate(scenario, controller: Callable | None = None, plant: str = "mujoco",
              disturbance: bool = False, mismatch=None, seed: int = 0, duration: float | None = None,
-             *, record=None, progress: bool = False, substeps_log: bool | None = None,
+             *, record=None, view: bool = False, progress: bool = False, substeps_log: bool | None = None,
              physics_dt: float | None = None) -> Trajectory:
     """Run ``scenario`` in closed loop and return its :class:`Trajectory`.
 
@@ -71,12 +71,13 @@ def simulate(scenario, controller: Callable | None = None, plant: str = "mujoco"
         seed: seeds the kicks and the measurement noise.
         duration: simulated time [s]; default the scenario's ``steps``.
         record: path of a Rerun ``.rrd`` file written while the run goes.
+        view: also stream the run live to a Rerun viewer (where a display exists).
         progress: show a progress bar.
         substeps_log: keep the state at every physics step (default: the scenario's choice).
         physics_dt: MuJoCo timestep [s] (default :data:`quadsim.plant.PHYSICS_DT`).
     """
     from .plant import make_plant
-    from .scenario import scenario as _get
+    from .scenarios import scenario as _get
 
     sc = _get(scenario) if isinstance(scenario, str) else scenario
     p = sc.params
@@ -111,7 +112,7 @@ def simulate(scenario, controller: Callable | None = None, plant: str = "mujoco"
     if record is not None:
         from .recording import Recorder
 
-        recorder = Recorder(record, sc, plant=plant)
+        recorder = Recorder(record, sc, plant=plant, view=view)
     bar = None
     if progress:
         from .progress import progress_bar
@@ -162,13 +163,15 @@ def simulate(scenario, controller: Callable | None = None, plant: str = "mujoco"
             if dist is not None:
                 kick = dist.kick(k)
                 if kick is not None:
+                    if recorder is not None:
+                        recorder.log_kick(k, znext, kick, kidx)
                     pl.add_to_state(kidx, kick)
                     znext = pl.state()
                     kick_steps.append(k)
                     kick_values.append(kick)
             states[k + 1] = znext
             if recorder is not None:
-                recorder.log_step(k, states[k], u, uc, kick_steps[-1] == k if kick_steps else False,
+                recorder.log_step(k, states[k], controls[k], uc, bool(kick_steps) and kick_steps[-1] == k,
                                   controller=ctrl)
             if bar is not None:
                 bar.update(1)

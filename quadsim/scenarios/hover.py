@@ -11,7 +11,7 @@ import numpy as np
 from ..metrics import position_error
 from ..params import get_params
 from ..planar import hover_control
-from ..scenario import Criterion, Scenario
+from .base import Criterion, Scenario
 
 
 class OpenLoop:
