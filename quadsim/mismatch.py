@@ -70,9 +70,14 @@ class Mismatch:
             typed = {}
             for key, raw in value.items():
                 try:
-                    typed[key] = int(raw) if key == "delay" else float(raw)
+                    value_f = float(raw)
                 except (TypeError, ValueError):
                     raise ValueError(f"mismatch {key}={raw!r} is not a number") from None
+                if key == "delay":
+                    if value_f != int(value_f):
+                        raise ValueError(f"Mismatch.delay must be a whole number of steps, got {raw!r}")
+                    value_f = int(value_f)
+                typed[key] = value_f
             return cls(**typed)
         raise TypeError(f"cannot make a Mismatch from {type(value).__name__}")
 

@@ -16,7 +16,8 @@ A :class:`~quadsim.mismatch.Mismatch` is applied here and only here: the
 compiled MuJoCo model (through ``mujoco.MjSpec``, never by writing
 ``model.body_mass`` after compiling, which MuJoCo half-applies) or the
 analytic plant's parameter copy.  Motor lag is MuJoCo's first-order
-``filter`` actuator dynamics integrated with the rest of the state.
+``filter`` actuator dynamics, integrated by RK4 with the rest of the state
+(``filterexact`` under RK4 behaves as a lag of tau + h/2, so it is not used).
 """
 
 from __future__ import annotations
@@ -76,7 +77,7 @@ class PlanarMujoco:
             act.ctrlrange = [p.u_min, p.u_max]
             act.gear = [0, 0, mm.thrust_gain, 0, 0, 0]
             if mm.motor_lag > 0:
-                act.dyntype = mujoco.mjtDyn.mjDYN_FILTEREXACT
+                act.dyntype = mujoco.mjtDyn.mjDYN_FILTER
                 act.dynprm[0] = mm.motor_lag
         hover = spec.key("hover")
         hover.ctrl = [p.mass * p.gravity / 2.0] * 2
@@ -199,8 +200,15 @@ class MujocoPlant:
         return self.state()
 
     def applied_thrust(self) -> np.ndarray:
-        """Rotor forces acting now (after gain and motor lag) in [N]."""
-        return np.array(self.data.actuator_force)
+        """Rotor forces acting now (after thrust gain and motor lag) in [N].
+
+        Read from the actuator state (``act``, the filtered command) rather than
+        ``actuator_force``, which MuJoCo leaves at its value of the last
+        integrator stage.
+        """
+        gain = self.model.actuator_gear[:, 2]
+        src = self.data.act if self.model.na else self.data.ctrl
+        return gain * np.array(src)
 
 
 class ModelPlant:
