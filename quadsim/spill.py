@@ -1,0 +1,200 @@
+"""How much of the Flying Chardonnay's drink stays in the cup (DESIGN.md, "Spill").
+
+Three measures, all computed from a :class:`~quadsim.trajectory.Trajectory`:
+
+1. **Course rule** (seed 003): the cup (half-width ``l/3``, height ``1.3 l``)
+   starts brim-full and its liquid surface stays horizontal in the world, so
+   at tilt ``alpha = theta + gamma`` the liquid reaching the lower rim is at
+   most ``h(alpha) = 1.3 l - (l/3) |tan(alpha)|``; what spills never comes back::
+
+       level_0 = 1.3 l,   level_k = min(level_{k-1} - leak dt_k, h(alpha_k)),
+       h = 0 once |alpha| >= pi/2,   kept = level_end / (1.3 l).
+
+   Evaluated at every physics step when the run logged them
+   (``Scenario(substeps_log=True)`` -> ``traj.fine``), else at the control
+   steps.  ``leak=True`` is the course's final-challenge variant: the cup also
+   loses 1.5 % of a full cup per second.  Since ``h`` only depends on
+   ``|tan alpha|``, ``kept = 1 - max |tan alpha| / 3.9`` without leaking.
+2. **Rod force** ``F`` along the run (``F < 0``: the cup is pressed into its seat).
+   On MuJoCo it is read from the cup accelerometer, exact for a point-mass cup
+   on a rigid massless rod: the cup's specific force is ``F/mc`` along the rod
+   towards the drone, i.e. the accelerometer's z reading is ``-F / mc``.
+3. **Physical measure**: the apparent gravity the liquid feels is minus the
+   cup accelerometer's specific force.  It points *into* the cup while the
+   accelerometer's component along the cup axis (site z, out of the mouth) is
+   positive; otherwise the liquid is in free fall or pulled out of the mouth.
+   Reported as the fraction of physics steps "out of the cup", the worst
+   moment, and the largest angle between the apparent gravity and the cup axis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "CUP_HEIGHT", "CUP_HALF_WIDTH", "LEAK_PER_SECOND", "SpillResult", "PhysicalSpill",
+    "rim_level", "course_rule_level", "spill_course_rule", "kept_percent", "tilt_series",
+    "rod_force_series", "physical_spill", "max_rod_force",
+]
+
+CUP_HEIGHT = 1.3        # in units of the rod length l
+CUP_HALF_WIDTH = 1 / 3  # in units of l
+LEAK_PER_SECOND = 0.015  # fraction of a full cup per second (course final challenge)
+
+_NX = 8
+_TH, _GA = 2, 4
+
+
+@dataclass(frozen=True)
+class SpillResult:
+    """The course rule along a run.
+
+    Attributes:
+        times: ``[M]`` sample times [s] (physics steps, or control steps).
+        level: ``[M]`` liquid level [m] after each sample.
+        kept: final level / full level, in [0, 1].
+        max_abs_tan: largest ``|tan(alpha)|`` along the run (``inf`` past pi/2).
+        worst_time: time of the largest tilt [s].
+        leak: whether the 1.5 %/s leak was on.
+        fine: whether every physics step was evaluated.
+    """
+
+    times: np.ndarray
+    level: np.ndarray
+    kept: float
+    max_abs_tan: float
+    worst_time: float
+    leak: bool
+    fine: bool
+
+    @property
+    def kept_percent(self) -> float:
+        return 100.0 * self.kept
+
+
+@dataclass(frozen=True)
+class PhysicalSpill:
+    """The cup accelerometer's verdict.
+
+    Attributes:
+        times: ``[M]`` physics-step times [s].
+        axial: ``[M]`` specific force along the cup axis [m/s^2] (> 0: apparent
+            gravity into the cup).
+        angle: ``[M]`` angle between the apparent gravity and the cup's inward axis [rad].
+        fraction_out: fraction of samples with ``axial <= 0`` (liquid would leave).
+        worst_axial: smallest ``axial`` [m/s^2].
+        worst_time: when it happened [s].
+        max_angle: largest ``angle`` [rad].
+    """
+
+    times: np.ndarray
+    axial: np.ndarray
+    angle: np.ndarray
+    fraction_out: float
+    worst_axial: float
+    worst_time: float
+    max_angle: float
+
+    @property
+    def always_into_cup(self) -> bool:
+        return self.fraction_out == 0.0
+
+
+def rim_level(alpha, l: float = 1.0) -> np.ndarray:
+    """Highest level [m] a horizontal surface keeps at tilt ``alpha``: ``1.3 l - (l/3)|tan a|``, >= 0."""
+    alpha = np.asarray(alpha, dtype=float)
+    with np.errstate(over="ignore", invalid="ignore"):
+        h = CUP_HEIGHT * l - CUP_HALF_WIDTH * l * np.abs(np.tan(alpha))
+    h = np.where(np.abs(alpha) >= np.pi / 2, 0.0, h)
+    return np.clip(h, 0.0, CUP_HEIGHT * l)
+
+
+def course_rule_level(times, alpha, l: float = 1.0, *, leak: bool = False) -> np.ndarray:
+    """``[M]`` level after each sample of the course rule, starting brim-full before ``times[0]``."""
+    times = np.asarray(times, dtype=float)
+    cap = rim_level(alpha, l)
+    if not leak:
+        return np.minimum.accumulate(cap)
+    full = CUP_HEIGHT * l
+    dts = np.diff(times, prepend=times[0])
+    level = np.empty_like(cap)
+    cur = full
+    for k in range(len(cap)):  # the leak makes the recursion non-separable: a plain loop
+        cur = max(0.0, min(cur - LEAK_PER_SECOND * full * dts[k], cap[k]))
+        level[k] = cur
+    return level
+
+
+def tilt_series(traj) -> tuple[np.ndarray, np.ndarray, bool]:
+    """``(times [M], alpha [M], fine)`` at every physics step if logged, else per control step."""
+    if traj.fine is not None and len(traj.fine):
+        f = np.asarray(traj.fine)
+        return f[:, 0], f[:, 1 + _TH] + f[:, 1 + _GA], True
+    s = np.asarray(traj.states)
+    return np.asarray(traj.times), s[:, _TH] + s[:, _GA], False
+
+
+def spill_course_rule(traj, *, leak: bool = False) -> SpillResult:
+    """The course rule (module docstring) evaluated on ``traj``."""
+    l = float(traj.params.get("l", 1.0))
+    t, alpha, fine = tilt_series(traj)
+    level = course_rule_level(t, alpha, l, leak=leak)
+    with np.errstate(over="ignore"):
+        tan = np.where(np.abs(alpha) >= np.pi / 2, np.inf, np.abs(np.tan(alpha)))
+    k = int(np.argmax(tan))
+    return SpillResult(times=t, level=level, kept=float(level[-1] / (CUP_HEIGHT * l)),
+                       max_abs_tan=float(tan[k]), worst_time=float(t[k]), leak=leak, fine=fine)
+
+
+def kept_percent(traj, *, leak: bool = False) -> float:
+    """Percentage of the drink kept under the course rule."""
+    return spill_course_rule(traj, leak=leak).kept_percent
+
+
+def _plant_cup_mass(traj) -> float:
+    return float(traj.params.get("mc", 1.0)) * float(traj.mismatch.get("cup_mass", 1.0))
+
+
+def rod_force_series(traj) -> tuple[np.ndarray, np.ndarray]:
+    """``(times, F)`` of the rod force [N] along the run.
+
+    MuJoCo runs with a physics-step log: ``F = -mc * a_z`` from the cup
+    accelerometer after every physics step (the sample at t = 0, taken before
+    the first command, is skipped).  Otherwise the analytic model at the
+    control steps, with the applied thrusts.
+    """
+    if traj.fine is not None and len(traj.fine) > 1 and traj.fine.shape[1] >= 1 + _NX + 3:
+        f = np.asarray(traj.fine)[1:]
+        return f[:, 0], -_plant_cup_mass(traj) * f[:, 1 + _NX + 2]
+    from .chardonnay import plant_params, rod_force
+    from .mismatch import Mismatch
+    from .params import ChardonnayParams
+
+    p = ChardonnayParams(**traj.params)
+    mm = Mismatch.coerce(traj.mismatch)
+    pp = plant_params(p, mm)
+    n = len(traj.applied)
+    F = rod_force(traj.states[:n], traj.applied * mm.thrust_gain, pp, (mm.wind_n, mm.wind_d))
+    return traj.times[:n], F
+
+
+def max_rod_force(traj) -> float:
+    """Largest rod force along the run [N] (``<= -1`` keeps the cup seated by 1 N)."""
+    return float(np.max(rod_force_series(traj)[1]))
+
+
+def physical_spill(traj) -> PhysicalSpill:
+    """The accelerometer measure (module docstring) from a MuJoCo run's physics-step log."""
+    if traj.fine is None or len(traj.fine) < 2 or traj.fine.shape[1] < 1 + _NX + 3:
+        raise ValueError("physical_spill needs a MuJoCo run with substeps_log=True "
+                         "(traj.fine with the cup accelerometer)")
+    f = np.asarray(traj.fine)[1:]  # row 0 is before the first command
+    acc = f[:, 1 + _NX: 1 + _NX + 3]
+    axial = acc[:, 2]
+    angle = np.arctan2(np.hypot(acc[:, 0], acc[:, 1]), axial)
+    k = int(np.argmin(axial))
+    return PhysicalSpill(times=f[:, 0], axial=axial, angle=angle,
+                         fraction_out=float(np.mean(axial <= 0.0)), worst_axial=float(axial[k]),
+                         worst_time=float(f[k, 0]), max_angle=float(np.max(angle)))
