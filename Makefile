@@ -4,7 +4,6 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 export MUJOCO_GL ?= egl
-export CI ?=
 
 .PHONY: demo test venv bench clean
 
