@@ -1,0 +1,354 @@
+r"""Iterative LQR with control limits, and the controller that executes its plan.
+
+Problem (``N`` steps, discrete model ``F``, quadratic cost ``J`` of
+:mod:`quadsim.costs`)::
+
+    min_{u_0..u_{N-1}}  J(z, u)
+    s.t.  z_{n+1} = F(z_n, u_n),  z_0 given,  u_min <= u_n <= u_max.
+
+Each iteration (Gauss-Newton iLQR; the cost is exactly quadratic):
+
+1. Linearize ``F`` along the current rollout: ``A_n = dF/dz``, ``B_n = dF/du``.
+2. Backward pass (:func:`controllers.riccati.backward_pass`, the one shared
+   with TVLQR) on ``dz_{n+1} = A_n dz_n + B_n du_n`` with the cost's expansion,
+   ``Q_uu + reg I`` and the box ``u_min - u_n <= du_n <= u_max - u_n``
+   (control-limited DDP: ``k_n`` solves a box QP, clamped rows of ``K_n`` are 0).
+3. Forward pass on the nonlinear model (the course's line search)::
+
+       u_n = clip(u_n_old + alpha k_n + K_n (z_n - z_n_old), u_min, u_max),
+
+   ``alpha = 1, 1/2, 1/4, ...`` until the cost decreases; below ``alpha_min``
+   (0.01) the step is rejected, ``reg`` grows and the pass is repeated.
+4. Accepted steps shrink ``reg`` (Levenberg-Marquardt schedule of Tassa et al.).
+
+Stopping (checked after every accepted step, in this order): the relative
+cost decrease ``(J_old - J) / J_old < rtol``; the gradient measure
+``mean_n max_i |k_n,i| / (|u_n,i| + 1) < gtol`` (the feedforward step of the
+backward pass, which vanishes at a constrained stationary point); the
+predicted decrease ``-(d1 + d2) < rtol J``.  Otherwise ``max_iter``, or a
+line search failing with ``reg > reg_max``.
+
+The model's forward rollout and closed-loop forward pass are written with
+Python scalars (for ``N = 1000`` with 6 states, per-step numpy calls would
+cost more than the arithmetic); the Jacobians are batched numpy.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from quadsim.params import PlanarParams
+from quadsim.planar import jacobians as planar_jacobians
+
+from .riccati import NotPositiveDefinite, backward_pass
+
+__all__ = ["Status", "IterationRecord", "ILQRResult", "PlanarModel", "ilqr", "tracking_gains",
+           "PlanTracker"]
+
+
+class Status(enum.Enum):
+    """Why :func:`ilqr` stopped."""
+
+    CONVERGED_COST = "relative cost decrease below rtol"
+    CONVERGED_GRADIENT = "feedforward gradient measure below gtol"
+    CONVERGED_PREDICTED = "predicted decrease below rtol * cost"
+    MAX_ITERATIONS = "max_iter reached"
+    LINE_SEARCH_FAILED = "no decrease even with reg > reg_max"
+
+    @property
+    def converged(self) -> bool:
+        return self.name.startswith("CONVERGED")
+
+
+@dataclass(frozen=True)
+class IterationRecord:
+    """One iLQR iteration.
+
+    Attributes:
+        iteration: 1-based index.
+        cost: cost after the iteration (unchanged if rejected).
+        alpha: accepted step size (0 if rejected).
+        reg: regularization used in the backward pass.
+        expected: predicted decrease ``-(alpha d1 + alpha^2 d2)`` for the accepted alpha.
+        gradient: the gradient measure (see the module docstring).
+        clamped: number of (step, control) pairs on a bound in the backward pass.
+        time: wall time of the iteration [s].
+    """
+
+    iteration: int
+    cost: float
+    alpha: float
+    reg: float
+    expected: float
+    gradient: float
+    clamped: int
+    time: float
+
+
+@dataclass(frozen=True)
+class ILQRResult:
+    """The plan and how it was found.
+
+    Attributes:
+        status: a :class:`Status`.
+        zs: ``[N + 1, nx]`` planned states (the model's rollout of ``us``).
+        us: ``[N, nu]`` planned controls, inside ``[u_min, u_max]``.
+        K: ``[N, nu, nx]`` the last backward pass's feedback gains.
+        k: ``[N, nu]`` the last backward pass's feedforward terms.
+        cost: final cost.
+        costs: ``[iterations + 1]`` cost before the first and after each iteration.
+        iterations: number of iterations run.
+        solve_time: wall time [s].
+        log: one :class:`IterationRecord` per iteration.
+        zs_init, us_init: the initial rollout and guess.
+    """
+
+    status: Status
+    zs: np.ndarray
+    us: np.ndarray
+    K: np.ndarray
+    k: np.ndarray
+    cost: float
+    costs: np.ndarray
+    iterations: int
+    solve_time: float
+    log: tuple[IterationRecord, ...] = field(repr=False)
+    zs_init: np.ndarray = field(repr=False)
+    us_init: np.ndarray = field(repr=False)
+
+    @property
+    def converged(self) -> bool:
+        return self.status.converged
+
+
+class PlanarModel:
+    """The planar quadrotor's discrete model, for :func:`ilqr`.
+
+    Args:
+        params: the model's :class:`~quadsim.params.PlanarParams`.
+        method: ``"euler"`` (the seeds' discretization, default) or ``"rk4"``.
+    """
+
+    nx, nu = 6, 2
+
+    def __init__(self, params: PlanarParams, method: str = "euler"):
+        if method not in ("euler", "rk4"):
+            raise ValueError(f"unknown integrator {method!r}; valid: ['euler', 'rk4']")
+        self.params = params
+        self.method = method
+        self.u_min, self.u_max = float(params.u_min), float(params.u_max)
+        self._step = self._euler_step if method == "euler" else self._rk4_step
+
+    def jacobians(self, zs: np.ndarray, us: np.ndarray):
+        """``A [N, 6, 6]``, ``B [N, 6, 2]`` of the discrete step at ``zs: [N, 6]``, ``us: [N, 2]``."""
+        return planar_jacobians(zs, us, self.params, self.method)
+
+    # Scalar dynamics: the same equations as quadsim.planar.dynamics.
+    def _f(self, vx, vy, th, om, u1, u2):
+        p = self.params
+        T = (u1 + u2) / p.mass
+        return (vx, -T * math.sin(th), vy, T * math.cos(th) - p.gravity, om,
+                p.arm * (u1 - u2) / p.inertia)
+
+    def _euler_step(self, z, u1, u2):
+        x, vx, y, vy, th, om = z
+        p = self.params
+        dt = p.dt
+        T = (u1 + u2) / p.mass
+        return (x + dt * vx, vx - dt * T * math.sin(th), y + dt * vy,
+                vy + dt * (T * math.cos(th) - p.gravity), th + dt * om,
+                om + dt * p.arm * (u1 - u2) / p.inertia)
+
+    def _rk4_step(self, z, u1, u2):
+        dt = self.params.dt
+        f = self._f
+        k1 = f(z[1], z[3], z[4], z[5], u1, u2)
+        z2 = [a + 0.5 * dt * b for a, b in zip(z, k1)]
+        k2 = f(z2[1], z2[3], z2[4], z2[5], u1, u2)
+        z3 = [a + 0.5 * dt * b for a, b in zip(z, k2)]
+        k3 = f(z3[1], z3[3], z3[4], z3[5], u1, u2)
+        z4 = [a + dt * b for a, b in zip(z, k3)]
+        k4 = f(z4[1], z4[3], z4[4], z4[5], u1, u2)
+        return tuple(a + dt / 6.0 * (b1 + 2 * b2 + 2 * b3 + b4)
+                     for a, b1, b2, b3, b4 in zip(z, k1, k2, k3, k4))
+
+    def rollout(self, z0, us) -> np.ndarray:
+        """``[N + 1, 6]`` states from ``z0`` under the open-loop ``us: [N, 2]``."""
+        step = self._step
+        z = tuple(float(v) for v in z0)
+        out = [z]
+        for u1, u2 in np.asarray(us, float).tolist():
+            z = step(z, u1, u2)
+            out.append(z)
+        return np.array(out)
+
+    def policy_rollout(self, z0, zs_old, us_old, K, k, alpha: float):
+        """Forward pass ``u_n = clip(u_old + alpha k + K (z - z_old))``; returns ``(zs, us)``."""
+        step = self._step
+        lo, hi = self.u_min, self.u_max
+        z = tuple(float(v) for v in z0)
+        zs = [z]
+        us = []
+        # One affine term per step: u_old + alpha k - K z_old, then + K z.
+        off = (us_old + alpha * k - np.einsum("nij,nj->ni", K, zs_old[:-1])).tolist()
+        for Kn, (o1, o2) in zip(K.tolist(), off):
+            K1, K2 = Kn
+            u1 = o1 + K1[0] * z[0] + K1[1] * z[1] + K1[2] * z[2] + K1[3] * z[3] + K1[4] * z[4] + K1[5] * z[5]
+            u2 = o2 + K2[0] * z[0] + K2[1] * z[1] + K2[2] * z[2] + K2[3] * z[3] + K2[4] * z[4] + K2[5] * z[5]
+            u1 = lo if u1 < lo else (hi if u1 > hi else u1)
+            u2 = lo if u2 < lo else (hi if u2 > hi else u2)
+            us.append((u1, u2))
+            z = step(z, u1, u2)
+            zs.append(z)
+        return np.array(zs), np.array(us)
+
+
+def ilqr(model, cost, z0, us_init, *, max_iter: int = 200, rtol: float = 1e-7, gtol: float = 1e-5,
+         alpha_min: float = 0.01, reg_init: float = 0.0, reg_min: float = 1e-6,
+         reg_max: float = 1e8, reg_factor: float = 1.6, box: bool = True) -> ILQRResult:
+    """Solve the problem of the module docstring from the initial guess ``us_init``.
+
+    Args:
+        model: provides ``u_min, u_max, rollout(z0, us), policy_rollout(...),
+            jacobians(zs, us)`` (e.g. :class:`PlanarModel`).
+        cost: a :class:`quadsim.costs.QuadraticCost` (``value``, ``quadratize``).
+        z0: ``[nx]`` initial state.
+        us_init: ``[N, nu]`` initial controls (clipped into the bounds).
+        max_iter: iteration limit.
+        rtol: relative cost decrease (and predicted decrease) tolerance.
+        gtol: gradient-measure tolerance.
+        alpha_min: the line search gives up below this step (the course: 0.01).
+        reg_init, reg_min, reg_max, reg_factor: Levenberg-Marquardt schedule on
+            ``Q_uu`` (Tassa, Erez and Todorov 2012: the factor grows by
+            ``reg_factor`` squared on failure, shrinks on success; below
+            ``reg_min`` it is 0).
+    """
+    t0 = time.perf_counter()
+    lo, hi = model.u_min, model.u_max
+    us = np.clip(np.asarray(us_init, float), lo, hi)
+    us_init = us.copy()
+    zs = model.rollout(z0, us)
+    zs_init = zs.copy()
+    J = cost.value(zs, us)
+    costs = [J]
+    log: list[IterationRecord] = []
+    reg, dreg = reg_init, 1.0
+    status = Status.MAX_ITERATIONS
+    bp = None
+    it = 0
+    while it < max_iter:
+        ti = time.perf_counter()
+        A, B = model.jacobians(zs[:-1], us)
+        Qs, q, R, r, QN, qN = cost.quadratize(zs, us)
+        while True:
+            try:
+                bp = backward_pass(A, B, Qs, q, R, r, QN, qN, reg=reg, du_lo=lo - us if box else None,
+                                   du_hi=hi - us if box else None)
+                break
+            except NotPositiveDefinite:
+                dreg = max(dreg * reg_factor, reg_factor)
+                reg = max(reg * dreg, reg_min)
+                if reg > reg_max:
+                    raise
+        it += 1
+        d1, d2 = bp.expected_decrease
+        grad = float(np.mean(np.max(np.abs(bp.k) / (np.abs(us) + 1.0), axis=1)))
+        alpha = 1.0
+        accepted = False
+        while alpha >= alpha_min:
+            zs_new, us_new = model.policy_rollout(z0, zs, us, bp.K, bp.k, alpha)
+            J_new = cost.value(zs_new, us_new)
+            if J_new < J:
+                accepted = True
+                break
+            alpha *= 0.5
+        if accepted:
+            rel = (J - J_new) / max(abs(J), 1e-300)
+            expected = -(alpha * d1 + alpha * alpha * d2)
+            zs, us, J = zs_new, us_new, J_new
+            dreg = min(dreg / reg_factor, 1.0 / reg_factor)
+            reg = reg * dreg if reg * dreg > reg_min else 0.0
+            log.append(IterationRecord(it, J, alpha, reg, expected, grad, int(bp.clamped.sum()),
+                                       time.perf_counter() - ti))
+            costs.append(J)
+            if rel < rtol:
+                status = Status.CONVERGED_COST
+                break
+            if grad < gtol:
+                status = Status.CONVERGED_GRADIENT
+                break
+        else:
+            log.append(IterationRecord(it, J, 0.0, reg, 0.0, grad, int(bp.clamped.sum()),
+                                       time.perf_counter() - ti))
+            costs.append(J)
+            if grad < gtol:
+                status = Status.CONVERGED_GRADIENT
+                break
+            if -(d1 + d2) < rtol * abs(J):
+                status = Status.CONVERGED_PREDICTED
+                break
+            dreg = max(dreg * reg_factor, reg_factor)
+            reg = max(reg * dreg, reg_min)
+            if reg > reg_max:
+                status = Status.LINE_SEARCH_FAILED
+                break
+    return ILQRResult(status=status, zs=zs, us=us, K=bp.K, k=bp.k, cost=J, costs=np.array(costs),
+                      iterations=it, solve_time=time.perf_counter() - t0, log=tuple(log),
+                      zs_init=zs_init, us_init=us_init)
+
+
+def tracking_gains(model, zs: np.ndarray, us: np.ndarray, Q, R, QN=None) -> np.ndarray:
+    """TVLQR gains ``K [N, nu, nx]`` along a plan, for weights ``Q [nx, nx]``, ``R [nu, nu]``.
+
+    The deviation problem ``dz_{n+1} = A_n dz_n + B_n du_n`` with cost
+    ``sum dz'Q dz + du'R du + dz_N'Q_N dz_N`` (``Q_N`` defaults to ``Q``),
+    solved by the shared backward pass; executing ``u = u_n + K_n (z - z_n)``.
+    """
+    N, nx = len(us), zs.shape[1]
+    nu = us.shape[1]
+    A, B = model.jacobians(zs[:-1], us)
+    Q = np.asarray(Q, float)
+    R = np.asarray(R, float)
+    QN = Q if QN is None else np.asarray(QN, float)
+    bp = backward_pass(A, B, np.broadcast_to(Q, (N, nx, nx)), np.zeros((N, nx)),
+                       np.broadcast_to(R, (N, nu, nu)), np.zeros((N, nu)), QN, np.zeros(nx))
+    return bp.K
+
+
+class PlanTracker:
+    """Executes a plan with time-varying feedback: ``u = clip(u_n + K_n (z - z_n))``.
+
+    Beyond the plan's end the last gains hold the last planned state with the
+    control that holds it (``u_hold``, default the last planned control).
+
+    Args:
+        zs: ``[N + 1, nx]`` planned states; us: ``[N, nu]`` planned controls.
+        K: ``[N, nu, nx]`` feedback gains.
+        u_min, u_max: thrust limits [N].
+        u_hold: ``[nu]`` control after the plan's end.
+    """
+
+    def __init__(self, zs, us, K, u_min: float, u_max: float, *, u_hold=None):
+        self.zs = np.asarray(zs, float)
+        self.us = np.asarray(us, float)
+        self.K = np.asarray(K, float)
+        self.u_min, self.u_max = u_min, u_max
+        self.u_hold = self.us[-1] if u_hold is None else np.asarray(u_hold, float)
+        self.info = {"deviation": 0.0}
+
+    def __call__(self, z, i):
+        N = len(self.us)
+        z = np.asarray(z, float)
+        if i < N:
+            dz = z - self.zs[i]
+            u = self.us[i] + self.K[i] @ dz
+        else:
+            dz = z - self.zs[N]
+            u = self.u_hold + self.K[N - 1] @ dz
+        self.info["deviation"] = float(math.hypot(dz[0], dz[2]))
+        return np.clip(u, self.u_min, self.u_max)
