@@ -115,7 +115,8 @@ def blueprint(drawer):
             ),
             rrb.Vertical(
                 rrb.TimeSeriesView(origin="states", name="states"),
-                rrb.TimeSeriesView(origin="controls", name="thrusts [N]"),
+                rrb.TimeSeriesView(origin="/", contents=["+ /controls/**", "+ /applied/**"],
+                                   name="thrusts [N]: commanded and applied"),
             ),
             column_shares=[3, 2],
         ),
