@@ -1,0 +1,278 @@
+r"""The one QP builder of the project: condensed optimal-control QPs solved by ProxSuite.
+
+SQP (``controllers/sqp.py``), the looping MPC (``controllers/mpc.py``) and the
+Flying-Chardonnay NLMPC all solve, at each iterate, the same linear-quadratic
+subproblem in deviation coordinates ``dz_k``, ``du_k`` (``k = 0..N``)::
+
+    min  sum_k 1/2 dz_k' Q_k dz_k + gz_k' dz_k + sum_k 1/2 du_k' R_k du_k + gu_k' du_k + rho' s + eps/2 |s|^2
+    s.t. dz_{k+1} = A_k dz_k + B_k du_k + c_k,      dz_0 = e_0   (fixed: the initial-state error)
+         lb_k <= du_k <= ub_k,                        s >= 0
+         lo_i <= Gz_i dz_{k_i} + Gu_i du_{k_i} (+- s_i) <= hi_i    (one row i per constraint)
+
+**Condensing.**  The dynamics are eliminated: ``dz_k = Gam_k du + w_k`` with
+``Gam_k [nx, N nu]`` the sensitivity of the state to the stacked controls and
+``w_k`` the free response to ``e_0`` and the defects ``c``::
+
+    Gam_0 = 0, w_0 = e_0;   Gam_{k+1} = A_k Gam_k + B_k E_k,   w_{k+1} = A_k w_k + c_k,
+
+so the QP has ``n = N nu + n_soft`` variables only, a dense Hessian
+``H = sum_k Gam_k' Q_k Gam_k + blkdiag(R)``, gradient
+``g = sum_k Gam_k' (Q_k w_k + gz_k) + gu``, box bounds on ``du`` (ProxSuite's
+native box constraints) and one dense inequality row per state / stage
+constraint.  Why condensed dense: measured on the looping MPC (N = 50,
+``scripts/bench_mpc.py --qp-forms``): ProxSuite dense on the condensed form
+solves in a fraction of the time of ProxSuite sparse on the stacked form
+``y = [z_0, u_0, z_1, ...]`` (see ``docs/sqp_mpc.md``), in agreement with
+NOTES-mujoco-rerun.md; the condensing itself is a handful of batched numpy
+products.
+
+**Multipliers.**  ProxSuite returns signed multipliers: ``z_i > 0`` when the
+upper side of row ``i`` is active, ``z_i < 0`` for the lower side, and the
+QP's stationarity is ``H x + g + C' z + z_box = 0``.
+
+The ProxSuite object is kept and reused with ``update`` when the dimensions
+do not change (a shrinking horizon gets a fresh one per size).  Warm starts
+pass the primal guess only; passing the previous multipliers after
+``update`` was seen to diverge (NOTES-mujoco-rerun.md; ``tests/test_qp.py``
+checks what we rely on).
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["QPStatus", "QPResult", "DenseQP", "condense", "condensed_cost", "stage_rows"]
+
+BIG = 1e20  # ProxSuite's stand-in for an infinite bound
+
+
+class QPStatus(enum.Enum):
+    SOLVED = "solved"
+    MAX_ITER = "max_iter"
+    PRIMAL_INFEASIBLE = "primal_infeasible"
+    DUAL_INFEASIBLE = "dual_infeasible"
+    FAILED = "failed"  # NaN in the answer, or any other ProxSuite outcome
+
+
+@dataclass(frozen=True)
+class QPResult:
+    """Answer of one QP.
+
+    Attributes:
+        status: :class:`QPStatus`; only ``SOLVED`` answers may be used as a step.
+        x: ``[n]`` primal solution.
+        y: ``[n_eq]`` equality multipliers.
+        z: ``[n_in]`` signed inequality multipliers (upper side positive).
+        z_box: ``[n]`` signed multipliers of the box constraints.
+        iterations: ProxSuite iterations.
+        solve_time: wall time of update + solve [s].
+        primal_residual, dual_residual: ProxSuite's residuals at the answer.
+    """
+
+    status: QPStatus
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    z_box: np.ndarray
+    iterations: int
+    solve_time: float
+    primal_residual: float
+    dual_residual: float
+
+    @property
+    def ok(self) -> bool:
+        return self.status is QPStatus.SOLVED
+
+
+def _status(qp_status, x) -> QPStatus:
+    from proxsuite import proxqp
+
+    out = proxqp.QPSolverOutput
+    if not np.all(np.isfinite(x)):
+        return QPStatus.FAILED
+    if qp_status == out.PROXQP_SOLVED:
+        return QPStatus.SOLVED
+    if qp_status == out.PROXQP_MAX_ITER_REACHED:
+        return QPStatus.MAX_ITER
+    if qp_status in (out.PROXQP_PRIMAL_INFEASIBLE, out.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE):
+        return QPStatus.PRIMAL_INFEASIBLE
+    if qp_status == out.PROXQP_DUAL_INFEASIBLE:
+        return QPStatus.DUAL_INFEASIBLE
+    return QPStatus.FAILED
+
+
+def _guess(name: str):
+    from proxsuite import proxqp
+
+    return getattr(proxqp.InitialGuess, name)
+
+
+class DenseQP:
+    """A ProxSuite dense QP ``min 1/2 x'Hx + g'x, l <= Cx <= u, lb <= x <= ub`` (``Ax = b`` optional).
+
+    Owns the ProxSuite object (a resource worth keeping: its workspace and
+    preconditioner) and re-initialises it only when a dimension changes.
+
+    Args:
+        eps_abs: ProxSuite's absolute tolerance on the primal and dual residuals.
+        max_iter: ProxSuite's iteration cap.
+        warm_start_duals: also pass the caller's multiplier guess (off by default, see module doc).
+    """
+
+    def __init__(self, *, eps_abs: float = 1e-9, eps_rel: float = 0.0, max_iter: int = 1000,
+                 warm_start_duals: bool = False):
+        self.eps_abs = eps_abs
+        self.eps_rel = eps_rel
+        self.max_iter = max_iter
+        self.warm_start_duals = warm_start_duals
+        self._qp = None
+        self._dims = None
+
+    def _make(self, n: int, n_eq: int, n_in: int):
+        from proxsuite import proxqp
+
+        qp = proxqp.dense.QP(n, n_eq, n_in, True)
+        qp.settings.eps_abs = self.eps_abs
+        qp.settings.eps_rel = self.eps_rel
+        qp.settings.max_iter = self.max_iter
+        qp.settings.verbose = False
+        return qp
+
+    def solve(self, H, g, C, l, u, lb, ub, *, A=None, b=None, x0=None, y0=None, z0=None) -> QPResult:
+        """Solve; ``x0`` (and, if enabled, ``y0``, ``z0``) warm-start ProxSuite.
+
+        Infinite bounds are allowed (replaced by ``+-1e20``).
+        """
+        t0 = time.perf_counter()
+        n = len(g)
+        n_eq = 0 if A is None else A.shape[0]
+        n_in = C.shape[0]
+        l = np.maximum(l, -BIG)
+        u = np.minimum(u, BIG)
+        lb = np.maximum(lb, -BIG)
+        ub = np.minimum(ub, BIG)
+        if n_in == 0:
+            C = np.zeros((0, n))
+        dims = (n, n_eq, n_in)
+        if self._qp is None or dims != self._dims:
+            self._qp = self._make(*dims)
+            self._dims = dims
+            self._qp.init(H, g, A, b, C, l, u, lb, ub)
+        else:
+            self._qp.update(H=H, g=g, A=A, b=b, C=C, l=l, u=u, l_box=lb, u_box=ub)
+        qp = self._qp
+        # An explicit all-zero dual guess made ProxSuite stall or diverge on
+        # small well-posed QPs (tests/test_qp.py); without a guess it starts
+        # from its own equality-constrained point.
+        if x0 is None and (z0 is None or not self.warm_start_duals):
+            qp.settings.initial_guess = _guess("NO_INITIAL_GUESS")
+            qp.solve()
+        else:
+            qp.settings.initial_guess = _guess("WARM_START")
+            xg = np.zeros(n) if x0 is None else np.asarray(x0, float)
+            if self.warm_start_duals and z0 is not None:
+                qp.solve(xg, None if y0 is None else np.asarray(y0, float), np.asarray(z0, float)[:n_in])
+            else:
+                qp.solve(xg, None, None)
+        res = qp.results
+        x = np.array(res.x)
+        zz = np.array(res.z)
+        info = res.info
+        return QPResult(
+            status=_status(info.status, x), x=x, y=np.array(res.y), z=zz[:n_in], z_box=zz[n_in:],
+            iterations=int(info.iter), solve_time=time.perf_counter() - t0,
+            primal_residual=float(info.pri_res), dual_residual=float(info.dua_res),
+        )
+
+
+def condense(A: np.ndarray, B: np.ndarray, c: np.ndarray, e0: np.ndarray):
+    """Eliminate the linear dynamics: ``dz_k = Gam_k du + w_k``.
+
+    Args:
+        A: ``[N, nx, nx]``; B: ``[N, nx, nu]``; c: ``[N, nx]`` defects; e0: ``[nx]``.
+
+    Returns:
+        ``Gam [N + 1, nx, N nu]`` (``Gam_k`` is zero in the columns of ``u_j, j >= k``)
+        and ``w [N + 1, nx]``.
+    """
+    N, nx, nu = B.shape
+    Gam = np.zeros((N + 1, nx, N * nu))
+    w = np.empty((N + 1, nx))
+    w[0] = e0
+    for k in range(N):
+        cols = k * nu
+        if cols:
+            np.matmul(A[k], Gam[k, :, :cols], out=Gam[k + 1, :, :cols])
+        Gam[k + 1, :, cols:cols + nu] = B[k]
+        w[k + 1] = A[k] @ w[k] + c[k]
+    return Gam, w
+
+
+def condensed_cost(Gam, w, Q, gz, R, gu, S=None):
+    """Hessian and gradient of the condensed cost in ``du``.
+
+    The stage cost in deviations is ``1/2 [dz; du]' [[Q, S], [S', R]] [dz; du] + gz'dz + gu'du``.
+
+    Args:
+        Gam: ``[N + 1, nx, N nu]``; w: ``[N + 1, nx]``.
+        Q: ``[N + 1, nx, nx]`` state Hessians, or ``[N + 1, nx]`` diagonals.
+        gz: ``[N + 1, nx]`` state gradients at the linearization point.
+        R: ``[N, nu, nu]`` control Hessians, or ``[N, nu]`` diagonals.
+        gu: ``[N, nu]`` control gradients.
+        S: ``[N, nx, nu]`` cross Hessians or None.
+
+    Returns:
+        ``H [N nu, N nu]`` and ``g [N nu]``.
+    """
+    Np1, nx, n = Gam.shape
+    if Q.ndim == 2:
+        QG = Q[:, :, None] * Gam
+        Qw = Q * w
+    else:
+        QG = np.matmul(Q, Gam)
+        Qw = np.einsum("kij,kj->ki", Q, w)
+    Gflat = Gam.reshape(Np1 * nx, n)
+    H = Gflat.T @ QG.reshape(Np1 * nx, n)
+    g = Gflat.T @ (Qw + gz).reshape(-1) + gu.reshape(-1)
+    N, nu = gu.shape
+    if R.ndim == 2:
+        H[np.diag_indices(n)] += R.reshape(-1)
+    else:
+        for k in range(N):
+            H[k * nu:(k + 1) * nu, k * nu:(k + 1) * nu] += R[k]
+    if S is not None:
+        # dz_k' S_k du_k with dz_k = Gam_k du + w_k: columns of block k get Gam_k' S_k
+        M = np.einsum("kin,kij->nkj", Gam[:N], S).reshape(n, N * nu)
+        H += M + M.T
+        g += np.einsum("kij,ki->kj", S, w[:N]).reshape(-1)
+    return H, g
+
+
+def stage_rows(Gam, stages, Gz, Gu=None):
+    """Rows of the condensed constraint matrix for stage constraints.
+
+    Row ``i`` constrains ``Gz_i dz_{k_i} + Gu_i du_{k_i}``; in ``du`` it is
+    ``Gz_i Gam_{k_i} + Gu_i E_{k_i}``.
+
+    Args:
+        Gam: ``[N + 1, nx, N nu]``.
+        stages: ``[m]`` int stage of each row.
+        Gz: ``[m, nx]``; Gu: ``[m, nu]`` or None (stage-N rows must have zero ``Gu``).
+
+    Returns:
+        ``[m, N nu]``.
+    """
+    stages = np.asarray(stages, dtype=int)
+    C = np.einsum("mi,min->mn", Gz, Gam[stages])
+    if Gu is not None:
+        nu = Gu.shape[1]
+        N = Gam.shape[2] // nu
+        inside = stages < N
+        rows = np.nonzero(inside)[0]
+        cols = stages[inside][:, None] * nu + np.arange(nu)
+        C[rows[:, None], cols] += Gu[inside]
+    return C
