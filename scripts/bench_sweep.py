@@ -6,9 +6,10 @@
 
 Throughput: the same fixed set of runs (``--runs``, with the course disturbance)
 is swept ``--repeat`` times by each executor, and the script prints the median
-and p95 of runs/s.  The wall time of a local pool includes starting its worker
-processes (what ``quadsim sweep`` costs a user); the Dask cluster is started
-before the clock starts (a cluster is normally already up), the client's
+(and slow-end p5) of runs/s and the median and p95 of the wall time.  The
+wall time of a local pool includes starting its worker processes (what
+``quadsim sweep`` costs a user); the Dask cluster is started before the
+clock starts (a cluster is normally already up), the client's
 connection is timed.  The load average is printed next to the numbers: the
 machine may be shared.  Results go to ``OUT/bench_sweep.json``; the target
 sweep's table, heat map and log to ``OUT/sweeps/lqr_hover`` (where
@@ -42,7 +43,7 @@ def _scenario(name: str) -> str:
     return "hover"
 
 
-def throughput(scenario: str, runs: int, repeat: int, executors, code: str) -> dict:
+def throughput(scenario: str, runs: int, repeat: int, executors, code: str, duration=None) -> dict:
     from quadsim.sweep import run_sweep
 
     seeds = max(1, runs // 4)
@@ -57,7 +58,8 @@ def throughput(scenario: str, runs: int, repeat: int, executors, code: str) -> d
                 if ctx is not None:
                     extra["scheduler"] = ctx.scheduler_address
                 t0 = time.perf_counter()
-                res = run_sweep(scenario, grid, seeds, disturbance=True, progress=False, code=code, **extra)
+                res = run_sweep(scenario, grid, seeds, disturbance=True, progress=False, code=code,
+                                duration=duration, **extra)
                 wall = time.perf_counter() - t0
                 walls.append(wall)
                 rates.append(len(res.runs) / wall)
@@ -66,22 +68,24 @@ def throughput(scenario: str, runs: int, repeat: int, executors, code: str) -> d
             if ctx is not None:
                 ctx.close()
         out[label] = {"runs": len(res.runs), "repeat": repeat, "runs_per_s_median": float(np.median(rates)),
-                      "runs_per_s_p95": float(np.percentile(rates, 95)), "wall_s_median": float(np.median(walls)),
+                      "runs_per_s_p5": float(np.percentile(rates, 5)), "wall_s_median": float(np.median(walls)),
+                      "wall_s_p95": float(np.percentile(walls, 95)),
                       "sim_s_per_run_median": per_run, "load": _load()}
         r = out[label]
         print(f"{label:28s} {r['runs']:4d} runs  {r['runs_per_s_median']:6.2f} runs/s median "
-              f"(p95 {r['runs_per_s_p95']:.2f}), wall {r['wall_s_median']:.1f} s, "
+              f"(p5 {r['runs_per_s_p5']:.2f}), wall median {r['wall_s_median']:.1f} s p95 {r['wall_s_p95']:.1f} s, "
               f"{1e3 * per_run:.0f} ms per run in the worker; load {r['load']}", flush=True)
     return out
 
 
-def target(scenario: str, out: Path, seeds: int, workers, code: str) -> dict:
+def target(scenario: str, out: Path, seeds: int, workers, code: str, duration=None) -> dict:
     from quadsim.sweep import run_sweep, _summary_lines
 
     load0 = _load()
     t0 = time.perf_counter()
     res = run_sweep(scenario, TARGET_GRID, seeds, disturbance=True, workers=workers,
-                    out_dir=out / "sweeps" / scenario, resume=False, progress=True, code=code)
+                    out_dir=out / "sweeps" / scenario, resume=False, progress=True, code=code,
+                    duration=duration)
     wall = time.perf_counter() - t0
     for line in _summary_lines(res):
         print(line)
@@ -100,7 +104,10 @@ def main(argv=None) -> int:
     ap.add_argument("--target", action="store_true", help="also run the 1,210-run target sweep")
     ap.add_argument("--target-only", action="store_true", help="only the target sweep")
     ap.add_argument("--seeds", type=int, default=10, help="seeds per cell of the target sweep")
-    ap.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
+    ap.add_argument("--executors", default="inprocess,pool1,pool2,dask",
+                    help="comma list of inprocess, pool1, pool2, dask (default all)")
+    ap.add_argument("--quick", action="store_true",
+                    help="tiny sizes, 1 s runs, target sweep in-process (smoke test)")
     args = ap.parse_args(argv)
     if args.quick:
         args.runs, args.repeat, args.seeds = 4, 1, 1
@@ -122,21 +129,26 @@ def main(argv=None) -> int:
         return LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
 
     if not args.target_only:
-        executors = [("in-process (workers=0)", {"workers": 0}, None),
-                     ("local pool, 1 worker", {"workers": 1}, None),
-                     ("local pool, 2 workers", {"workers": 2}, None)]
-        try:
-            import distributed  # noqa: F401
+        wanted = set(args.executors.split(","))
+        executors = [e for key, e in (("inprocess", ("in-process (workers=0)", {"workers": 0}, None)),
+                                      ("pool1", ("local pool, 1 worker", {"workers": 1}, None)),
+                                      ("pool2", ("local pool, 2 workers", {"workers": 2}, None)))
+                     if key in wanted]
+        if "dask" in wanted:
+            try:
+                import distributed  # noqa: F401
 
-            executors.append(("Dask LocalCluster, 2 workers", {}, dask_cluster))
-        except ImportError:
-            print("dask.distributed not installed: no Dask measurement")
-        result["throughput"] = throughput(scenario, args.runs, args.repeat, executors, code)
+                executors.append(("Dask LocalCluster, 2 workers", {}, dask_cluster))
+            except ImportError:
+                print("dask.distributed not installed: no Dask measurement")
+        result["throughput"] = throughput(scenario, args.runs, args.repeat, executors, code,
+                                          1.0 if args.quick else None)
     if args.target or args.target_only:
         if args.quick:
             global TARGET_GRID
             TARGET_GRID = ["mass=0.9,1.1", "motor_lag=0,0.05"]
-        result["target"] = target(scenario, out, args.seeds, None, code)
+        result["target"] = target(scenario, out, args.seeds, 0 if args.quick else None, code,
+                                  1.0 if args.quick else None)
         t = result["target"]
         print(f"target sweep: {t['runs']} runs in {t['wall_s']:.1f} s ({t['runs_per_s']:.2f} runs/s), "
               f"load {t['load_before']} -> {t['load_after']}")

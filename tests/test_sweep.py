@@ -254,3 +254,18 @@ def test_cli_sweep_hover(tmp_path, capsys):
     assert sweep.run_cli(bad) == 1
     assert "unknown mismatch axis 'weight'" in capsys.readouterr().err
     assert math.isfinite(doc["success_rate"])
+
+
+def test_bench_script_quick(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "bench_sweep.py"
+    spec = importlib.util.spec_from_file_location("bench_sweep", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main(["--quick", "--scenario", "hover", "--executors", "inprocess", "--target",
+                     "--out", str(tmp_path)]) == 0
+    doc = json.loads((tmp_path / "bench_sweep.json").read_text())
+    assert doc["throughput"]["in-process (workers=0)"]["runs"] == 4
+    assert doc["target"]["runs"] == 4 and (tmp_path / "sweeps" / "hover" / "heatmap.png").exists()
