@@ -1,0 +1,371 @@
+r"""Nonlinear MPC of the Flying Chardonnay on the project's SQP (controllers/sqp.py).
+
+At control step ``i`` (horizon ``N = steps - i``: the whole manoeuvre,
+shrinking by one step per call) the controller solves, from the measured
+state ``x``::
+
+    min   s  +  w_s/2 s^2  +  sum_k w_u/2 |u_k - u_hover|^2
+    s.t.  x_0 = x,  x_{k+1} = f(x_k, u_k)                (RK4 model at dt = 0.02 s)
+          |theta_k + gamma_k| <= s                       (k = 1..N: the epigraph)
+          0 <= T1_k, T2_k <= 80
+          x_N = [0, 0, 0, 0, 0, 0, 4, 0]                 (rest at rn = 4 m at t = 2 s)
+          F(x_k, u_k) <= -F_min,  F(f(x_k, u_k), u_k) <= -F_min     (chardonnay_seated)
+
+Why this objective is the course's spill rule exactly: the kept fraction is
+``1 - max_k |tan(alpha_k)| / 3.9`` and ``tan`` is increasing on
+``(-pi/2, pi/2)``, so minimising ``max |tan alpha|`` and minimising
+``max |alpha|`` have the same minimisers; the epigraph ``s`` turns the max
+into linear constraints, and ``s + w_s s^2/2`` is increasing in ``s >= 0``,
+so it changes nothing but the QP's curvature.  ``w_u`` is tiny (an effort
+term that only picks one minimiser among many).
+
+**Epigraph as a state.**  The SQP's OCP has only states and controls, so
+``s`` is a ninth state, a running maximum: ``s_{k+1} = s_k + sigma_k`` with
+a third control ``sigma_k >= 0``.  Then ``s_N >= s_k >= |alpha_k|`` and the
+cost is on ``s_N``.  Its initial value is the largest tilt already flown at
+the control steps, so later re-solves do not pay for lowering the future
+tilt below what has already spilled.
+
+**Pre-stabilised controls.**  The cup is an inverted pendulum
+(``alpha'' ~ (g/l) alpha``, an unstable pole at about 4.5 rad/s): condensed
+over 100 steps its sensitivities grow by ``e^{9}`` and ProxSuite's dense QPs
+become ill-conditioned (seen as spurious "primal infeasible" answers).  The
+OCP's control is therefore a correction ``v`` to a time-varying LQR law
+around the warm start ``(x_ref, u_ref)``::
+
+    u_k = u_ref_k + K_k (x_k - x_ref_k) + v_k
+
+(``K_k`` from the project's one Riccati pass, ``controllers/riccati.py``),
+which keeps the condensed sensitivities bounded; the thrust box becomes two
+linear stage rows ``0 <= u_ref_k + K_k (x_k - x_ref_k) + v_k <= 80``.  The
+optimisation problem is unchanged.
+
+**Shrinking horizon.**  With ``N < 4`` steps left, ``2N + 1`` free controls
+cannot meet eight terminal equalities in general: the terminal condition is
+then an exact L1 penalty (the SQP's soft rows).  After ``t = 2 s`` the
+controller holds the target with an LQR (the task is over).
+
+Controllers never import MuJoCo: everything here is the analytic model.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from quadsim import chardonnay as ch
+from quadsim.params import ChardonnayParams
+
+from .qp import DenseQP
+from .riccati import backward_pass
+from .sqp import OCP, SQP, QuadraticCost, SQPOptions, SQPStatus, StageConstraint
+
+__all__ = ["NLMPCOptions", "ChardonnayNLMPC", "flat_initial_guess", "STATUS_CODES"]
+
+NXA = ch.NX + 1   # augmented state: the course state and the epigraph s
+NUA = ch.NU + 1   # augmented control: thrusts and the epigraph increment sigma
+S = ch.NX         # index of s
+STATUS_CODES = {"converged": 0, "max_iter": 1, "qp_failed": 2, "infeasible": 3,
+                "line_search_failed": 4, "fallback": 5, "hold": 6}
+
+
+@dataclass(frozen=True)
+class NLMPCOptions:
+    """Options of :class:`ChardonnayNLMPC`.
+
+    Attributes:
+        method: integrator of the model (``"rk4"``; ``"euler"`` is the seeds' choice).
+        effort_weight: ``w_u`` [1/N^2] on ``|u - u_hover|^2``.
+        epigraph_quadratic: ``w_s`` [1/rad^2].
+        min_compression: ``F_min`` [N]: rod force kept ``<= -F_min`` (None: no constraint).
+        first_iterations: SQP iterations of the first (full-horizon) solve.
+        first_relinearize: the first solve is split into this many SQP calls, the
+            pre-stabilising gains re-computed along the iterate between calls.
+        iterations: SQP iterations at every later step.
+        first_soft_phases: calls of the first solve with the soft terminal condition
+            (the hover linearization cannot reach rn = 4 m inside the thrust box).
+        soft_terminal_below: horizons shorter than this use the soft terminal condition.
+        terminal_penalty: L1 weight of the soft terminal condition.
+        lqr_state_weight, lqr_control_weight: weights of the pre-stabilising TVLQR.
+        qp_eps_abs: ProxSuite's tolerance.
+    """
+
+    method: str = "rk4"
+    effort_weight: float = 1e-6
+    epigraph_quadratic: float = 1.0
+    min_compression: float | None = None
+    first_iterations: int = 30
+    first_relinearize: int = 6
+    iterations: int = 2
+    first_soft_phases: int = 1
+    soft_terminal_below: int = 5
+    terminal_penalty: float = 100.0
+    lqr_state_weight: float = 1.0
+    lqr_control_weight: float = 1.0
+    qp_eps_abs: float = 1e-6
+
+
+class _RobustDenseQP(DenseQP):
+    """The project's DenseQP with ProxSuite's infeasibility test made strict.
+
+    ProxSuite's default ``eps_primal_inf = 1e-4`` declared some of these
+    (feasible, badly scaled) QPs infeasible; 1e-9 only stops on real infeasibility.
+    """
+
+    def _make(self, n: int, n_eq: int, n_in: int):
+        qp = super()._make(n, n_eq, n_in)
+        qp.settings.eps_primal_inf = 1e-9
+        qp.settings.eps_dual_inf = 1e-9
+        return qp
+
+
+def flat_initial_guess(p: ChardonnayParams, steps: int, target) -> tuple[np.ndarray, np.ndarray]:
+    """Hover thrusts and the resting state: the cold start of the first solve."""
+    xs = np.zeros((steps + 1, ch.NX))
+    us = np.tile(ch.hover_control(p), (steps, 1))
+    return xs, us
+
+
+class ChardonnayNLMPC:
+    """Shrinking-horizon NLMPC for the rest-to-rest shift (module docstring).
+
+    Args:
+        params: the model's parameters (the plant may differ).
+        steps: control steps of the manoeuvre (100 = 2 s at 50 Hz).
+        target: ``[8]`` state to reach at ``t = steps dt``.
+        options: :class:`NLMPCOptions`.
+
+    Attributes:
+        info: ``{"solve_time", "iterations", "status", "tilt_bound", "horizon"}`` of the last call.
+        plan: ``[N + 1, 8]`` predicted states of the last solve.
+        plan_controls: ``[N, 2]`` its thrusts.
+        first_solve: the first solve's :class:`controllers.sqp.SQPResult` list.
+    """
+
+    def __init__(self, params: ChardonnayParams, *, steps: int = 100, target=None,
+                 options: NLMPCOptions | None = None):
+        self.p = params
+        self.steps = int(steps)
+        self.target = np.zeros(ch.NX) if target is None else np.asarray(target, float)
+        if target is None:
+            self.target[ch.RN] = 4.0
+        self.options = options or NLMPCOptions()
+        o = self.options
+        self.sqp = SQP(SQPOptions(max_iter=o.iterations, qp_eps_abs=o.qp_eps_abs, final_kkt=False))
+        self.sqp.qp = _RobustDenseQP(eps_abs=o.qp_eps_abs, max_iter=10000)
+        self.u_hover = ch.hover_control(params)
+        self._x_ref = None   # [N + 1, 8] warm start states
+        self._u_ref = None   # [N, 2] warm start thrusts
+        self._sigma = None   # [N] epigraph increments
+        self._past_tilt = 0.0
+        self.plan = None
+        self.plan_controls = None
+        self.info = {}
+        self.first_solve = []
+        self._hold_gain = None
+
+    # ---- the optimal control problem ---------------------------------------------------
+    def _gains(self, xr, ur):
+        """TVLQR gains ``K [N, 2, 8]`` along the warm start (the shared Riccati pass)."""
+        o = self.options
+        A, B = ch.jacobians(xr[:-1], ur, self.p, o.method)
+        N = len(ur)
+        Q = np.broadcast_to(np.eye(ch.NX) * o.lqr_state_weight, (N, ch.NX, ch.NX))
+        R = np.broadcast_to(np.eye(ch.NU) * o.lqr_control_weight, (N, ch.NU, ch.NU))
+        res = backward_pass(A, B, Q, np.zeros((N, ch.NX)), R, np.zeros((N, ch.NU)),
+                            np.eye(ch.NX) * o.lqr_state_weight, np.zeros(ch.NX))
+        return np.asarray(res.K)
+
+    def _ocp(self, x0, s0, xr, ur, K, soft_terminal=False):
+        o, p = self.options, self.p
+        N = len(ur)
+        # u = off_k + K_k x + v,  off_k = u_ref_k - K_k x_ref_k
+        off = ur - np.einsum("kij,kj->ki", K, xr[:-1])
+
+        def thrust(z, v, k):
+            return off[k] + np.einsum("kij,kj->ki", K[k], z[:, :ch.NX]) + v[:, :ch.NU]
+
+        def dynamics(z, v, k):
+            out = np.empty_like(z)
+            out[:, :ch.NX] = ch.discrete_step(z[:, :ch.NX], thrust(z, v, k), p, o.method)
+            out[:, S] = z[:, S] + v[:, ch.NU]
+            return out
+
+        def jacobians(z, v, k):
+            A8, B8 = ch.jacobians(z[:, :ch.NX], thrust(z, v, k), p, o.method)
+            M = len(z)
+            A = np.zeros((M, NXA, NXA))
+            B = np.zeros((M, NXA, NUA))
+            A[:, :ch.NX, :ch.NX] = A8 + B8 @ K[k]
+            A[:, S, S] = 1.0
+            B[:, :ch.NX, :ch.NU] = B8
+            B[:, S, ch.NU] = 1.0
+            return A, B
+
+        Q = np.zeros((N + 1, NXA))
+        Q[N, S] = o.epigraph_quadratic
+        q = np.zeros((N + 1, NXA))
+        q[N, S] = 1.0
+        R = np.full((N, NUA), o.effort_weight)
+        R[:, ch.NU] = 1e-6
+        # effort |u - u_hover|^2 written on v around the warm start (exact at v = 0 offsets)
+        uref = np.zeros((N, NUA))
+        uref[:, :ch.NU] = self.u_hover - ur
+        cost = QuadraticCost(Q=Q, zref=np.zeros((N + 1, NXA)), R=R, uref=uref, q=q)
+
+        cons = []
+        tilt = np.zeros((2, NXA))
+        tilt[0, ch.TH] = tilt[0, ch.GA] = 1.0
+        tilt[1, ch.TH] = tilt[1, ch.GA] = -1.0
+        tilt[:, S] = -1.0
+        cons.append(StageConstraint.linear(tilt, np.zeros((2, NUA)), -np.inf, 0.0,
+                                           np.arange(1, N + 1), name="tilt epigraph"))
+        Kz = np.zeros((N, 2, NXA))
+        Kz[:, :, :ch.NX] = K
+        Cu = np.zeros((N, 2, NUA))
+        Cu[:, 0, 0] = Cu[:, 1, 1] = 1.0
+        cons.append(StageConstraint.linear(Kz, Cu, p.u_min - off, p.u_max - off, np.arange(N),
+                                           name="thrust"))
+        if o.min_compression is not None:
+            cons.append(self._seated_constraint(thrust, K, N))
+        z_lo = np.full((N + 1, NXA), -np.inf)
+        z_hi = np.full((N + 1, NXA), np.inf)
+        if N >= o.soft_terminal_below and not soft_terminal:
+            z_lo[N, :ch.NX] = self.target
+            z_hi[N, :ch.NX] = self.target
+        else:
+            cons.append(StageConstraint.linear(np.eye(NXA)[:ch.NX], np.zeros((ch.NX, NUA)),
+                                               self.target, self.target, [N],
+                                               soft=o.terminal_penalty, name="terminal"))
+        x0a = np.concatenate([x0, [s0]])
+        return OCP(dynamics, jacobians, cost, x0a, u_lo=[-np.inf, -np.inf, 0.0],
+                   u_hi=[np.inf, np.inf, np.pi / 2], z_lo=z_lo, z_hi=z_hi,
+                   constraints=tuple(cons)), thrust
+
+    def _seated_constraint(self, thrust, K, N):
+        """``F(x_k, u_k) + F_min <= 0`` and the same at the end of the step, ``F(x_{k+1}, u_k)``."""
+        p, o = self.p, self.options
+        fmin = o.min_compression
+
+        def fun(z, v, k):
+            x, u = z[:, :ch.NX], thrust(z, v, k)
+            x1 = ch.discrete_step(x, u, p, o.method)
+            return np.stack([ch.rod_force(x, u, p), ch.rod_force(x1, u, p)], -1) + fmin
+
+        def jac(z, v, k):
+            x, u = z[:, :ch.NX], thrust(z, v, k)
+            Kk = K[k]
+            x1 = ch.discrete_step(x, u, p, o.method)
+            A8, B8 = ch.jacobians(x, u, p, o.method)
+            Fx0, Fu0 = ch.rod_force_jacobians(x, u, p)
+            Fx1, Fu1 = ch.rod_force_jacobians(x1, u, p)
+            # total derivatives through u = off + K x + v
+            g0x = Fx0 + np.einsum("mi,mij->mj", Fu0, Kk)
+            g1u = np.einsum("mi,mij->mj", Fx1, B8) + Fu1
+            g1x = np.einsum("mi,mij->mj", Fx1, A8) + np.einsum("mi,mij->mj", g1u, Kk)
+            M = len(z)
+            Gz = np.zeros((M, 2, NXA))
+            Gu = np.zeros((M, 2, NUA))
+            Gz[:, 0, :ch.NX] = g0x
+            Gz[:, 1, :ch.NX] = g1x
+            Gu[:, 0, :ch.NU] = Fu0
+            Gu[:, 1, :ch.NU] = g1u
+            return Gz, Gu
+
+        return StageConstraint.nonlinear(fun, jac, np.arange(N), name="rod compression")
+
+    def _solve(self, x0, xr, ur, sigma, max_iter, soft_terminal=False):
+        K = self._gains(xr, ur)
+        s0 = self._past_tilt
+        ocp, thrust = self._ocp(x0, s0, xr, ur, K, soft_terminal)
+        N = len(ur)
+        z = np.zeros((N + 1, NXA))
+        z[:, :ch.NX] = xr
+        z[0, :ch.NX] = x0
+        z[:, S] = s0 + np.concatenate([[0.0], np.cumsum(sigma)])
+        v = np.zeros((N, NUA))
+        v[:, ch.NU] = sigma
+        self.sqp.options = SQPOptions(max_iter=max_iter, qp_eps_abs=self.options.qp_eps_abs,
+                                      final_kkt=False)
+        res = self.sqp.solve(ocp, z, v)
+        u = thrust(res.z[:-1], res.u, np.arange(N))
+        return res, res.z[:, :ch.NX].copy(), np.clip(u, self.p.u_min, self.p.u_max), res.u[:, ch.NU].copy()
+
+    # ---- the first, full-horizon solve ----------------------------------------------------
+    def plan_from(self, x0):
+        """First solve from ``x0`` over the whole horizon; returns the planned states."""
+        o = self.options
+        xr, ur = flat_initial_guess(self.p, self.steps, self.target)
+        xr = ch.rollout(x0, ur, self.p, o.method)
+        sigma = np.zeros(self.steps)
+        self._past_tilt = abs(float(ch.cup_tilt(x0)))
+        per = max(1, o.first_iterations // o.first_relinearize)
+        self.first_solve = []
+        done = 0
+        while done < o.first_iterations:
+            n = min(per, o.first_iterations - done)
+            res, xs, us, sig = self._solve(x0, xr, ur, sigma, n,
+                                           soft_terminal=len(self.first_solve) < o.first_soft_phases)
+            self.first_solve.append(res)
+            done += n
+            if res.status in (SQPStatus.QP_FAILED, SQPStatus.INFEASIBLE):
+                break
+            # the next call linearizes the stabilising law along the new iterate
+            xr, ur, sigma = xs, us, sig
+        self._x_ref, self._u_ref, self._sigma = xr, ur, sigma
+        self.plan, self.plan_controls = xr.copy(), ur.copy()
+        return self.plan
+
+    # ---- the controller --------------------------------------------------------------------
+    def __call__(self, z, i):
+        t0 = time.perf_counter()
+        z = np.asarray(z, float)
+        N = self.steps - int(i)
+        if N <= 0:
+            return self._hold(z, t0)
+        if self._x_ref is None:
+            self.plan_from(z)
+            res = self.first_solve[-1]
+            iters = sum(r.iterations for r in self.first_solve)
+        else:
+            # shift the previous plan by one step (the first control has been applied)
+            if len(self._u_ref) == N + 1:
+                self._past_tilt = max(self._past_tilt, abs(float(ch.cup_tilt(z))))
+                xr, ur, sig = self._x_ref[1:], self._u_ref[1:], self._sigma[1:]
+            else:
+                xr, ur, sig = self._x_ref, self._u_ref, self._sigma
+            res, xs, us, sg = self._solve(z, xr, ur, sig, self.options.iterations)
+            iters = res.iterations
+            if res.status in (SQPStatus.QP_FAILED, SQPStatus.INFEASIBLE,
+                              SQPStatus.LINE_SEARCH_FAILED) or not np.all(np.isfinite(us)):
+                # keep the previous plan, closed through its stabilising law
+                K = self._gains(xr, ur)
+                u0 = np.clip(ur[0] + K[0] @ (z - xr[0]), self.p.u_min, self.p.u_max)
+                self._x_ref, self._u_ref, self._sigma = xr, ur, sig
+                self.info = {"solve_time": time.perf_counter() - t0, "iterations": iters,
+                             "status": STATUS_CODES["fallback"], "horizon": N,
+                             "tilt_bound": float(self._past_tilt)}
+                return u0
+            self._x_ref, self._u_ref, self._sigma = xs, us, sg
+            self.plan, self.plan_controls = xs, us
+        self.info = {"solve_time": time.perf_counter() - t0, "iterations": iters,
+                     "status": STATUS_CODES[res.status.value], "horizon": N,
+                     "tilt_bound": float(self._past_tilt + np.sum(self._sigma))}
+        return self._u_ref[0].copy()
+
+    def _hold(self, z, t0):
+        """After the manoeuvre: an LQR about the target (hover at rn = 4 m)."""
+        if self._hold_gain is None:
+            u = self.u_hover
+            A, B = ch.jacobians(self.target, u, self.p, self.options.method)
+            Kb = backward_pass(np.broadcast_to(A, (400,) + A.shape), np.broadcast_to(B, (400,) + B.shape),
+                               np.broadcast_to(np.eye(ch.NX), (400, ch.NX, ch.NX)), np.zeros((400, ch.NX)),
+                               np.broadcast_to(np.eye(ch.NU), (400, ch.NU, ch.NU)), np.zeros((400, ch.NU)),
+                               np.eye(ch.NX), np.zeros(ch.NX))
+            self._hold_gain = np.asarray(Kb.K[0])
+        u = np.clip(self.u_hover + self._hold_gain @ (z - self.target), self.p.u_min, self.p.u_max)
+        self.info = {"solve_time": time.perf_counter() - t0, "iterations": 0,
+                     "status": STATUS_CODES["hold"], "horizon": 0, "tilt_bound": float(self._past_tilt)}
+        return u

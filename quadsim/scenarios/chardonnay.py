@@ -1,0 +1,92 @@
+"""``chardonnay``, ``chardonnay_seated`` (issue 6; seed 003, Exercise 1).
+
+The Flying Chardonnay shifts 4 m north, rest to rest, in 2 s (100 control
+steps at 50 Hz), keeping as much of the drink as it can:
+
+* ``chardonnay``: the course rule (DESIGN.md, "Spill"): maximise the kept
+  level, i.e. minimise the largest |tan(theta + gamma)| along the run.
+* ``chardonnay_seated``: the same, with the rod kept in compression by at
+  least 1 N at every step (F <= -1 N), so that the cup stays pressed into
+  its seat and the apparent gravity points into the cup all along.
+
+Controller: :class:`controllers.nlmpc.ChardonnayNLMPC` (shrinking-horizon
+NLMPC on the project's SQP).  The plant logs every physics step
+(``substeps_log``) so the spill rule and the rod force are measured at 1 kHz.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..params import get_params
+from ..spill import kept_percent, max_rod_force, physical_spill
+from .base import Criterion, Scenario
+
+__all__ = ["build", "STEPS", "TARGET", "terminal_errors", "controller_for"]
+
+STEPS = 100
+TARGET = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 4.0, 0.0])
+SEATED_MIN_COMPRESSION = 1.0  # [N]
+
+
+def terminal_errors(traj) -> dict:
+    """Errors at t = 2 s (the state after the last control step)."""
+    x = np.asarray(traj.states)[STEPS] if len(traj.states) > STEPS else np.full(8, np.nan)
+    return {"rn": abs(x[6] - TARGET[6]), "rd": abs(x[7]), "speed": float(max(abs(x[0]), abs(x[1]))),
+            "angle": float(max(abs(x[2]), abs(x[4]))), "rate": float(max(abs(x[3]), abs(x[5])))}
+
+
+def _thrust_range_violation(traj) -> float:
+    """Largest excursion of the commanded thrust outside [u_min, u_max] [N]."""
+    u = np.asarray(traj.controls)
+    lo, hi = traj.params["u_min"], traj.params["u_max"]
+    return float(max(0.0, np.max(lo - u), np.max(u - hi)))
+
+
+def controller_for(sc, **options):
+    from controllers.nlmpc import ChardonnayNLMPC, NLMPCOptions
+
+    opts = dict(sc.extras.get("nlmpc_options", {}), **options)
+    return ChardonnayNLMPC(sc.params, steps=STEPS, target=TARGET, options=NLMPCOptions(**opts))
+
+
+def _criteria(seated: bool):
+    crit = [
+        Criterion("drink kept, course rule [%]", kept_percent, 82.0 if seated else 84.0, ">="),
+        Criterion("|rn - 4| at 2 s [m]", lambda t: terminal_errors(t)["rn"], 0.05),
+        Criterion("|rd| at 2 s [m]", lambda t: terminal_errors(t)["rd"], 0.05),
+        Criterion("speed at 2 s [m/s]", lambda t: terminal_errors(t)["speed"], 0.05),
+        Criterion("angles at 2 s [rad]", lambda t: terminal_errors(t)["angle"], 0.05),
+        Criterion("thrust outside [0, 80] [N]", _thrust_range_violation, 0.0),
+    ]
+    if seated:
+        crit += [
+            Criterion("largest rod force [N]", max_rod_force, -SEATED_MIN_COMPRESSION),
+            Criterion("time with apparent gravity out of the cup [%]",
+                      lambda t: 100.0 * physical_spill(t).fraction_out, 0.0),
+        ]
+    return crit
+
+
+def build(name: str) -> Scenario:
+    if name not in ("chardonnay", "chardonnay_seated"):
+        raise ValueError(f"{name!r} is not built by quadsim.scenarios.chardonnay")
+    seated = name == "chardonnay_seated"
+    p = get_params("chardonnay2021")
+    options = {"min_compression": SEATED_MIN_COMPRESSION} if seated else {}
+    desc = ("Flying Chardonnay: rest-to-rest shift of 4 m north in 2 s (100 steps at 50 Hz), "
+            "thrust in [0, 80] N, shrinking-horizon NLMPC minimising the largest cup tilt "
+            "(course spill rule)")
+    if seated:
+        desc += ", with the rod kept in compression by at least 1 N (the cup stays seated)"
+    return Scenario(
+        name=name, params=p, x0=np.zeros(8), steps=STEPS,
+        controller_factory=lambda sc: controller_for(sc),
+        reference=None, waypoints=[(0.0, np.zeros(8)), (STEPS * p.dt, TARGET.copy())],
+        description=desc + ".",
+        criteria=_criteria(seated),
+        # cup mass +-10 % and a 1 m/s headwind while flying north
+        envelope=[{"cup_mass": 0.9}, {"cup_mass": 1.1}, {"wind_n": -1.0}],
+        substeps_log=True,
+        extras={"nlmpc_options": options, "target": TARGET.copy(), "seated": seated},
+    )
