@@ -1030,7 +1030,7 @@ def _summary_lines(res: SweepResult) -> list[str]:
         xname = (res.config.get("heatmap_axes") or [res.axes[0].name])[0]
         lines.append(f"envelope (success >= {100 * thr:.0f} %) along {xname}:")
         for e in res.edge:
-            where = "" if e["y"] is None else f"  at {_edge_y_name(res)}={e['y']:g}: "
+            where = "  " if e["y"] is None else f"  at {_edge_y_name(res)}={e['y']:g}: "
             if e["x_lo"] is None:
                 lines.append(f"{where}none (fails at the nominal {xname})")
             else:
