@@ -83,7 +83,7 @@ class LQRGain:
 
 
 def dlqr(A, B, Q, R, *, S=None, tol: float = 1e-11, max_iter: int = 200_000,
-         block: int = 100) -> LQRGain:
+         block: int = 10) -> LQRGain:
     """Infinite-horizon discrete LQR by Riccati iteration from ``P = Q``.
 
     Args:
@@ -91,7 +91,7 @@ def dlqr(A, B, Q, R, *, S=None, tol: float = 1e-11, max_iter: int = 200_000,
         S: ``[nu, nx]`` cross weight (default zero).
         tol: relative convergence tolerance on ``P`` between iterations.
         max_iter: iteration budget; raises ``RuntimeError`` when exceeded.
-        block: stages per call of the shared backward pass.
+        block: stages per call of the shared backward pass (short, see below).
     """
     A = np.atleast_2d(np.asarray(A, float))
     B = np.asarray(B, float).reshape(A.shape[0], -1)
@@ -110,10 +110,19 @@ def dlqr(A, B, Q, R, *, S=None, tol: float = 1e-11, max_iter: int = 200_000,
     it = 0
     residual = np.inf
     while it < max_iter:
-        res = backward_pass(As, Bs, Qs, zq, Rs, zr, P, np.zeros(nx), S=Ss)
+        with np.errstate(over="ignore", invalid="ignore"):
+            try:
+                res = backward_pass(As, Bs, Qs, zq, Rs, zr, P, np.zeros(nx), S=Ss)
+            except np.linalg.LinAlgError:
+                res = None
+        if res is None or not np.all(np.isfinite(res.P[0])):
+            raise RuntimeError(f"dlqr: Riccati iteration diverged after {it} iterations; "
+                               "is (A, B) stabilizable and (A, Q) detectable?")
         # res.P[0] is P after `block` iterations, res.P[1] after `block - 1`.
         residual = float(np.max(np.abs(res.P[0] - res.P[1])))
-        P, K = res.P[0], res.K[0]
+        # Re-symmetrize between blocks: roundoff asymmetry in P grows like
+        # |A|^2 per stage while the iterate is not yet stabilizing.
+        P, K = 0.5 * (res.P[0] + res.P[0].T), res.K[0]
         it += block
         if residual <= tol * max(1.0, float(np.max(np.abs(P)))):
             break

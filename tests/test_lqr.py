@@ -1,0 +1,158 @@
+"""Infinite-horizon LQR: against scipy and the scalar closed form; the hover regulator in closed loop."""
+
+import numpy as np
+import pytest
+import scipy.linalg as sl
+
+import quadsim
+from controllers.lqr import (allocate_attitude_priority, allocate_weighted, dlqr, hover_lqr,
+                             lqr_control)
+from controllers.riccati import box_qp
+from quadsim.params import get_params
+from quadsim.planar import hover_control, jacobians
+
+P = get_params("ilqr2022")
+
+
+def _hover_AB():
+    return jacobians(np.zeros(6), hover_control(P), P)
+
+
+def test_dlqr_matches_scipy_on_the_hover_model():
+    A, B = _hover_AB()
+    Q, R = np.diag([10, 1, 10, 1, 10, 1.0]), 0.1 * np.eye(2)
+    g = dlqr(A, B, Q, R)
+    Ps = sl.solve_discrete_are(A, B, Q, R)
+    Ks = -np.linalg.solve(R + B.T @ Ps @ B, B.T @ Ps @ A)
+    # Riccati iteration stopped at a relative change of 1e-11 per step; the
+    # slowest closed-loop pole (|lambda| ~ 0.98) leaves ~1e-9 relative error.
+    np.testing.assert_allclose(g.P, Ps, rtol=1e-7, atol=1e-7 * np.abs(Ps).max())
+    np.testing.assert_allclose(g.K, Ks, rtol=1e-7, atol=1e-8)
+    assert g.spectral_radius < 1
+
+
+def test_dlqr_matches_scipy_with_cross_terms_on_random_systems():
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        A = rng.normal(size=(4, 4)) * 0.6
+        B = rng.normal(size=(4, 2))
+        M = rng.normal(size=(4, 4))
+        Q = M @ M.T + np.eye(4)
+        R = np.diag(rng.uniform(0.5, 2, 2))
+        S = 0.1 * rng.normal(size=(2, 4))
+        g = dlqr(A, B, Q, R, S=S)
+        # our cost 1/2 (z'Qz + u'Ru) + u'Sz is scipy's x'Qx + u'Ru + 2 x's u with s = S'.
+        Ps = sl.solve_discrete_are(A, B, Q, R, s=S.T)
+        np.testing.assert_allclose(g.P, Ps, rtol=1e-7, atol=1e-8)
+
+
+def test_dlqr_matches_the_scalar_closed_form():
+    a, b, q, r = 1.05, 0.3, 2.0, 0.5
+    # P = q + a^2 P - a^2 b^2 P^2 / (r + b^2 P)  <=>  b^2 P^2 + (r(1 - a^2) - q b^2) P - q r = 0
+    c1 = r * (1 - a**2) - q * b**2
+    Pc = (-c1 + np.sqrt(c1**2 + 4 * b**2 * q * r)) / (2 * b**2)
+    Kc = -a * b * Pc / (r + b**2 * Pc)
+    g = dlqr([[a]], [[b]], [[q]], [[r]])
+    assert g.P[0, 0] == pytest.approx(Pc, rel=1e-9)
+    assert g.K[0, 0] == pytest.approx(Kc, rel=1e-9)
+
+
+def test_dlqr_rejects_bad_input():
+    A, B = _hover_AB()
+    with pytest.raises(ValueError, match="positive definite"):
+        dlqr(A, B, np.eye(6), np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="shapes"):
+        dlqr(A, B, np.eye(5), np.eye(2))
+    with pytest.raises(RuntimeError, match="did not converge|diverged"):
+        dlqr([[2.0]], [[0.0]], [[1.0]], [[1.0]], max_iter=1000)  # unstabilizable
+
+
+def test_weighted_allocation_is_the_box_qp_solution():
+    rng = np.random.default_rng(0)
+    T, tau = rng.uniform(-10, 40, 300), rng.uniform(-6, 6, 300)
+    M = np.array([[0.5, 0.5], [0.5, -0.5]])       # (s, d) = M u
+    for rho in (0.3, 1.0, 4.0, 1e3):
+        U = allocate_weighted(T, tau, P, rho)
+        W = np.diag([1.0, rho])
+        for j in range(len(T)):
+            target = np.array([T[j] / 2, tau[j] / (2 * P.arm)])
+            x, _ = box_qp(2 * M.T @ W @ M, -2 * M.T @ W @ target, np.zeros(2), np.full(2, 10.0))
+            np.testing.assert_allclose(U[j], x, atol=1e-9)
+
+
+def test_attitude_priority_keeps_a_feasible_torque_exactly():
+    T = np.array([1.0, 19.0, 6.0, 30.0])
+    tau = np.array([0.8, -0.8, 1.5, 0.1])
+    U = allocate_attitude_priority(T, tau, P)
+    assert np.all((U >= 0) & (U <= 10))
+    np.testing.assert_allclose(P.arm * (U[:, 0] - U[:, 1]), tau, atol=1e-12)
+
+
+def test_law_equals_the_linear_lqr_near_hover():
+    """Small errors: no saturation is active, u = u* + K e exactly."""
+    ctrl = quadsim.scenario("lqr_hover").controller()
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        e = rng.normal(size=6) * np.array([0.01, 0.02, 0.01, 0.02, 0.005, 0.01])
+        u = lqr_control(e, np.zeros(6), hover_control(P), ctrl.K, P, error_limit=ctrl.error_limit,
+                        allocation="weighted", torque_weight=ctrl.torque_weight,
+                        tilt_limit=ctrl.tilt_limit, rate_limit=ctrl.rate_limit, tilt_schedule=False)
+        np.testing.assert_allclose(u, hover_control(P) + ctrl.K @ e, atol=1e-12)
+
+
+def test_controller_returns_finite_thrusts_in_range_for_any_state():
+    ctrl = quadsim.scenario("lqr_hover").controller()
+    rng = np.random.default_rng(2)
+    states = list(rng.normal(size=(200, 6)) * np.array([50, 20, 50, 20, 30, 100]))
+    states += [np.full(6, np.nan), np.array([0, 0, 0, 0, np.inf, 0]), np.array([1e12, 0, -1e12, 0, 1e6, 1e9])]
+    for k, z in enumerate(states):
+        u = ctrl(z, k)
+        assert u.shape == (2,) and np.all(np.isfinite(u)), z
+        assert np.all((u >= P.u_min) & (u <= P.u_max)), (z, u)
+
+
+def test_integral_action_removes_the_mass_offset_on_the_model_plant():
+    """Plant 20 % heavier, no disturbance: LQI settles at the origin, plain LQR does not."""
+    sc = quadsim.scenario("lqr_hover")
+    d = sc.extras["design"]
+    plain = hover_lqr(P, np.diag(d["Q"]), d["R"] * np.eye(2))
+    t_plain = quadsim.simulate(sc, controller=plain, plant="model", mismatch={"mass": 1.2})
+    t_lqi = quadsim.simulate(sc, plant="model", mismatch={"mass": 1.2})
+    offset = abs(t_plain.states[-1, 2])
+    assert offset > 5e-3                       # the model's hover thrust is 20 % short
+    assert abs(t_lqi.states[-1, 2]) < 1e-3 and np.hypot(*t_lqi.states[-1, [0, 2]]) < 1e-3
+
+
+@pytest.fixture(scope="module")
+def hover_runs():
+    sc = quadsim.scenario("lqr_hover")
+    runs = {}
+    for seed in (0, 1, 2):
+        runs[("nominal", seed)] = quadsim.simulate(sc, plant="mujoco", disturbance=True, seed=seed)
+    for m in (0.8, 1.2):
+        runs[(f"mass={m}", 3)] = quadsim.simulate(sc, plant="mujoco", disturbance=True,
+                                                  mismatch={"mass": m}, seed=3)
+    return sc, runs
+
+
+def test_hover_without_disturbance_stays_at_the_origin():
+    sc = quadsim.scenario("lqr_hover")
+    traj = quadsim.simulate(sc, plant="mujoco")
+    assert sc.evaluate(traj)["passed"]
+    assert np.max(np.linalg.norm(traj.states[:, [0, 2]], axis=1)) < 1e-3
+
+
+def test_hover_meets_the_kick_targets_on_mujoco(hover_runs):
+    """Issue 3: worst distance 0.9 s after a kick <= 0.40 m, thrust in [0, 10], no divergence
+    (fixed seeds; the 100-seed sweep is scripts/sweep_lqr_hover.py)."""
+    from quadsim.scenarios.lqr import worst_distance_after_kicks
+
+    sc, runs = hover_runs
+    worst = {}
+    for key, traj in runs.items():
+        res = sc.evaluate(traj)
+        assert res["passed"], (key, res)
+        assert np.all((traj.controls >= 0) & (traj.controls <= 10))
+        worst[key] = worst_distance_after_kicks(traj, 0.9)
+    assert max(worst.values()) <= 0.40, worst
+    assert np.median([worst[("nominal", s)] for s in (0, 1, 2)]) <= 0.25, worst
