@@ -156,3 +156,26 @@ def test_hover_meets_the_kick_targets_on_mujoco(hover_runs):
         worst[key] = worst_distance_after_kicks(traj, 0.9)
     assert max(worst.values()) <= 0.40, worst
     assert np.median([worst[("nominal", s)] for s in (0, 1, 2)]) <= 0.25, worst
+
+
+def _script(name):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_lqr_hover_script_smoke(tmp_path):
+    res = _script("lqr_hover").main(["--quick", "--out", str(tmp_path)])
+    assert res["calm"]["passed"] and res["kicks"]["passed"]
+    assert (tmp_path / "lqr_hover_kicks.npz").exists() and (tmp_path / "lqr_hover.json").exists()
+
+
+def test_sweep_lqr_hover_script_smoke(tmp_path):
+    table = _script("sweep_lqr_hover").main(["--quick", "--out", str(tmp_path)])
+    assert table[0]["seeds"] == 2 and table[0]["diverged"] == 0 and table[0]["worst_m"] <= 0.40
+    assert (tmp_path / "sweep_lqr_hover.csv").exists()

@@ -144,3 +144,17 @@ def test_pi4_tracks_position_but_cannot_hold_theta():
     assert np.max(np.abs(traj.states[mid, 4] - flat.states[mid, 4])) < 0.1
     assert np.min(np.abs(traj.states[mid, 4] - np.pi / 4)) > 0.5
     assert traj.states[-1, 4] > flat.states[-1, 4] + 0.2
+
+
+def test_track_circle_script_smoke(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "track_circle.py"
+    spec = importlib.util.spec_from_file_location("track_circle", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    res = mod.main(["--quick", "--compare-naive", "--out", str(tmp_path)])
+    assert res["tvlqr_circle/flat/calm"]["position_rms_after_1s_m"] <= 0.01
+    assert res["tvlqr_circle/naive/calm"]["position_rms_after_1s_m"] <= 0.01
+    assert (tmp_path / "track_circle.json").exists()
