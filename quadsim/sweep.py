@@ -599,6 +599,26 @@ def _fmt(v) -> str:
     return f"{v:g}"
 
 
+def _outline(ax, inside: np.ndarray) -> None:
+    """Draw the border between cells inside the envelope (``inside[j, i]``) and the rest."""
+    ny, nx = inside.shape
+    segs = []
+    for j in range(ny):
+        for i in range(nx):
+            if not inside[j, i]:
+                continue
+            if i == nx - 1 or not inside[j, i + 1]:
+                segs.append(((i + 0.5, i + 0.5), (j - 0.5, j + 0.5)))
+            if i == 0 or not inside[j, i - 1]:
+                segs.append(((i - 0.5, i - 0.5), (j - 0.5, j + 0.5)))
+            if j == ny - 1 or not inside[j + 1, i]:
+                segs.append(((i - 0.5, i + 0.5), (j + 0.5, j + 0.5)))
+            if j == 0 or not inside[j - 1, i]:
+                segs.append(((i - 0.5, i + 0.5), (j - 0.5, j - 0.5)))
+    for xs, ys in segs:
+        ax.plot(xs, ys, color="black", lw=2.0, solid_capstyle="round")
+
+
 def plot_heatmap(result: "SweepResult", path, x: str | None = None, y: str | None = None) -> Path | None:
     """Success rate over two axes (pooled over the others), one panel per disturbance setting."""
     import matplotlib
@@ -637,11 +657,12 @@ def plot_heatmap(result: "SweepResult", path, x: str | None = None, y: str | Non
                 ax.set_yticks(range(len(ax_y.values)), [_fmt(v) for v in ax_y.values])
             else:
                 ax.set_yticks([])
+            _outline(ax, g >= result.config.get("edge_threshold", 0.9))
             if g.size <= 400:
                 for (j, i), v in np.ndenumerate(g):
                     if np.isfinite(v):
                         ax.text(i, j, f"{100 * v:.0f}", ha="center", va="center", fontsize=7,
-                                color="black" if 0.25 < v < 0.85 else "white")
+                                color="black" if 0.15 < v < 0.85 else "white")
             # the scenario's declared envelope points that lie in this plane
             for e in result.envelope:
                 if not e or not set(e) <= {x, y}:
@@ -663,9 +684,12 @@ def plot_heatmap(result: "SweepResult", path, x: str | None = None, y: str | Non
             title += f", pooled over {', '.join(pooled)}"
         ax.set_title(title, fontsize=10)
         fig.colorbar(sc, ax=ax, fraction=0.046, pad=0.03, label="success rate")
+    thr = result.config.get("edge_threshold", 0.9)
+    note = f"black line: border of the cells with success >= {100 * thr:.0f} %"
     if result.envelope:
-        fig.text(0.01, 0.01, "diamonds: the scenario's declared envelope", fontsize=8)
-    fig.tight_layout()
+        note += "; diamonds: the scenario's declared envelope"
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    fig.text(0.01, 0.01, note, fontsize=8)
     path = Path(path)
     fig.savefig(path, dpi=110)
     plt.close(fig)
