@@ -38,7 +38,7 @@ from __future__ import annotations
 import enum
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -47,7 +47,8 @@ from quadsim.planar import jacobians as planar_jacobians
 
 from .riccati import NotPositiveDefinite, backward_pass
 
-__all__ = ["Status", "IterationRecord", "ILQRResult", "PlanarModel", "ilqr", "tracking_gains",
+__all__ = ["Status", "IterationRecord", "ILQRResult", "PlanarModel", "ilqr", "ilqr_continuation",
+           "tracking_gains",
            "PlanTracker"]
 
 
@@ -78,6 +79,7 @@ class IterationRecord:
         gradient: the gradient measure (see the module docstring).
         clamped: number of (step, control) pairs on a bound in the backward pass.
         time: wall time of the iteration [s].
+        stage: index of the cost in a continuation (:func:`ilqr_continuation`), else 0.
     """
 
     iteration: int
@@ -88,6 +90,7 @@ class IterationRecord:
     gradient: float
     clamped: int
     time: float
+    stage: int = 0
 
 
 @dataclass(frozen=True)
@@ -106,6 +109,7 @@ class ILQRResult:
         solve_time: wall time [s].
         log: one :class:`IterationRecord` per iteration.
         zs_init, us_init: the initial rollout and guess.
+        stage_iterations: iterations per stage of a continuation (one entry for :func:`ilqr`).
     """
 
     status: Status
@@ -120,6 +124,7 @@ class ILQRResult:
     log: tuple[IterationRecord, ...] = field(repr=False)
     zs_init: np.ndarray = field(repr=False)
     us_init: np.ndarray = field(repr=False)
+    stage_iterations: tuple[int, ...] = ()
 
     @property
     def converged(self) -> bool:
@@ -142,73 +147,65 @@ class PlanarModel:
         self.params = params
         self.method = method
         self.u_min, self.u_max = float(params.u_min), float(params.u_max)
-        self._step = self._euler_step if method == "euler" else self._rk4_step
 
     def jacobians(self, zs: np.ndarray, us: np.ndarray):
         """``A [N, 6, 6]``, ``B [N, 6, 2]`` of the discrete step at ``zs: [N, 6]``, ``us: [N, 2]``."""
         return planar_jacobians(zs, us, self.params, self.method)
 
-    # Scalar dynamics: the same equations as quadsim.planar.dynamics.
-    def _f(self, vx, vy, th, om, u1, u2):
-        p = self.params
-        T = (u1 + u2) / p.mass
-        return (vx, -T * math.sin(th), vy, T * math.cos(th) - p.gravity, om,
-                p.arm * (u1 - u2) / p.inertia)
-
-    def _euler_step(self, z, u1, u2):
-        x, vx, y, vy, th, om = z
-        p = self.params
-        dt = p.dt
-        T = (u1 + u2) / p.mass
-        return (x + dt * vx, vx - dt * T * math.sin(th), y + dt * vy,
-                vy + dt * (T * math.cos(th) - p.gravity), th + dt * om,
-                om + dt * p.arm * (u1 - u2) / p.inertia)
-
-    def _rk4_step(self, z, u1, u2):
-        dt = self.params.dt
-        f = self._f
-        k1 = f(z[1], z[3], z[4], z[5], u1, u2)
-        z2 = [a + 0.5 * dt * b for a, b in zip(z, k1)]
-        k2 = f(z2[1], z2[3], z2[4], z2[5], u1, u2)
-        z3 = [a + 0.5 * dt * b for a, b in zip(z, k2)]
-        k3 = f(z3[1], z3[3], z3[4], z3[5], u1, u2)
-        z4 = [a + dt * b for a, b in zip(z, k3)]
-        k4 = f(z4[1], z4[3], z4[4], z4[5], u1, u2)
-        return tuple(a + dt / 6.0 * (b1 + 2 * b2 + 2 * b3 + b4)
-                     for a, b1, b2, b3, b4 in zip(z, k1, k2, k3, k4))
-
     def rollout(self, z0, us) -> np.ndarray:
         """``[N + 1, 6]`` states from ``z0`` under the open-loop ``us: [N, 2]``."""
-        step = self._step
-        z = tuple(float(v) for v in z0)
-        out = [z]
-        for u1, u2 in np.asarray(us, float).tolist():
-            z = step(z, u1, u2)
-            out.append(z)
-        return np.array(out)
+        N = len(us)
+        zeros = np.zeros((N, 2, 6))
+        return self.policy_rollout(z0, np.zeros((N + 1, 6)), np.asarray(us, float), zeros,
+                                   np.zeros((N, 2)), 0.0, clip=False)[0]
 
-    def policy_rollout(self, z0, zs_old, us_old, K, k, alpha: float):
+    def policy_rollout(self, z0, zs_old, us_old, K, k, alpha: float, *, clip: bool = True):
         """Forward pass ``u_n = clip(u_old + alpha k + K (z - z_old))``; returns ``(zs, us)``."""
-        step = self._step
-        lo, hi = self.u_min, self.u_max
-        z = tuple(float(v) for v in z0)
-        zs = [z]
+        p = self.params
+        dt, m, g, c_om = p.dt, p.mass, p.gravity, p.arm / p.inertia
+        h, h6 = 0.5 * dt, dt / 6.0
+        lo, hi = (self.u_min, self.u_max) if clip else (-math.inf, math.inf)
+        sin, cos = math.sin, math.cos
+        rk4 = self.method == "rk4"
+        x, vx, y, vy, th, om = (float(v) for v in z0)
+        zs = [(x, vx, y, vy, th, om)]
         us = []
         # One affine term per step: u_old + alpha k - K z_old, then + K z.
         off = (us_old + alpha * k - np.einsum("nij,nj->ni", K, zs_old[:-1])).tolist()
-        for Kn, (o1, o2) in zip(K.tolist(), off):
-            K1, K2 = Kn
-            u1 = o1 + K1[0] * z[0] + K1[1] * z[1] + K1[2] * z[2] + K1[3] * z[3] + K1[4] * z[4] + K1[5] * z[5]
-            u2 = o2 + K2[0] * z[0] + K2[1] * z[1] + K2[2] * z[2] + K2[3] * z[3] + K2[4] * z[4] + K2[5] * z[5]
+        for (K1, K2), (o1, o2) in zip(K.tolist(), off):
+            u1 = o1 + K1[0] * x + K1[1] * vx + K1[2] * y + K1[3] * vy + K1[4] * th + K1[5] * om
+            u2 = o2 + K2[0] * x + K2[1] * vx + K2[2] * y + K2[3] * vy + K2[4] * th + K2[5] * om
             u1 = lo if u1 < lo else (hi if u1 > hi else u1)
             u2 = lo if u2 < lo else (hi if u2 > hi else u2)
             us.append((u1, u2))
-            z = step(z, u1, u2)
-            zs.append(z)
+            a = (u1 + u2) / m
+            al = c_om * (u1 - u2)
+            if rk4:
+                # Stages of f(z) = (vx, -a sin th, vy, a cos th - g, om, al); al, a constant.
+                ax1, ay1 = -a * sin(th), a * cos(th) - g
+                th2, vx2, vy2 = th + h * om, vx + h * ax1, vy + h * ay1
+                om2 = om + h * al
+                ax2, ay2 = -a * sin(th2), a * cos(th2) - g
+                th3, vx3, vy3 = th + h * om2, vx + h * ax2, vy + h * ay2
+                om3 = om2
+                ax3, ay3 = -a * sin(th3), a * cos(th3) - g
+                th4, vx4, vy4 = th + dt * om3, vx + dt * ax3, vy + dt * ay3
+                om4 = om + dt * al
+                ax4, ay4 = -a * sin(th4), a * cos(th4) - g
+                x += h6 * (vx + 2.0 * vx2 + 2.0 * vx3 + vx4)
+                y += h6 * (vy + 2.0 * vy2 + 2.0 * vy3 + vy4)
+                th += h6 * (om + 2.0 * om2 + 2.0 * om3 + om4)
+                vx += h6 * (ax1 + 2.0 * ax2 + 2.0 * ax3 + ax4)
+                vy += h6 * (ay1 + 2.0 * ay2 + 2.0 * ay3 + ay4)
+                om += dt * al
+            else:
+                x, vx, y, vy, th, om = (x + dt * vx, vx - dt * a * sin(th), y + dt * vy,
+                                        vy + dt * (a * cos(th) - g), th + dt * om, om + dt * al)
+            zs.append((x, vx, y, vy, th, om))
         return np.array(zs), np.array(us)
 
 
-def ilqr(model, cost, z0, us_init, *, max_iter: int = 200, rtol: float = 1e-7, gtol: float = 1e-5,
+def ilqr(model, cost, z0, us_init, *, max_iter: int = 300, rtol: float = 1e-4, gtol: float = 1e-5,
          alpha_min: float = 0.01, reg_init: float = 0.0, reg_min: float = 1e-6,
          reg_max: float = 1e8, reg_factor: float = 1.6, box: bool = True) -> ILQRResult:
     """Solve the problem of the module docstring from the initial guess ``us_init``.
@@ -276,7 +273,7 @@ def ilqr(model, cost, z0, us_init, *, max_iter: int = 200, rtol: float = 1e-7, g
             log.append(IterationRecord(it, J, alpha, reg, expected, grad, int(bp.clamped.sum()),
                                        time.perf_counter() - ti))
             costs.append(J)
-            if rel < rtol:
+            if rel < rtol and alpha == 1.0:
                 status = Status.CONVERGED_COST
                 break
             if grad < gtol:
@@ -299,7 +296,41 @@ def ilqr(model, cost, z0, us_init, *, max_iter: int = 200, rtol: float = 1e-7, g
                 break
     return ILQRResult(status=status, zs=zs, us=us, K=bp.K, k=bp.k, cost=J, costs=np.array(costs),
                       iterations=it, solve_time=time.perf_counter() - t0, log=tuple(log),
-                      zs_init=zs_init, us_init=us_init)
+                      zs_init=zs_init, us_init=us_init, stage_iterations=(it,))
+
+
+def ilqr_continuation(model, costs, z0, us_init, *, stage_rtol: float = 1e-2,
+                      stage_max_iter: int = 15, **options) -> ILQRResult:
+    """Solve ``costs[-1]`` by :func:`ilqr`, warm-started through the easier ``costs[:-1]``.
+
+    A penalty continuation: the earlier costs are typically the same waypoint
+    cost with smaller waypoint weights, whose solution is nearer the initial
+    guess and whose LQ models hold over larger steps; each stage stops at
+    ``stage_rtol`` or ``stage_max_iter`` and hands its controls on.  The last
+    stage runs with ``options`` (the stopping rules of :func:`ilqr`).
+
+    Returns the last stage's :class:`ILQRResult` with every stage's iterations
+    in ``log`` (``IterationRecord.stage``), ``costs`` (each stage's own
+    objective: monotone within a stage, not across), ``iterations``
+    (the total), ``solve_time`` (the total) and ``stage_iterations``.
+    """
+    t0 = time.perf_counter()
+    us = np.asarray(us_init, float)
+    log, costs_all, per_stage = [], [], []
+    first = None
+    for s, cost in enumerate(costs):
+        last = s == len(costs) - 1
+        opts = dict(options) if last else {**options, "rtol": stage_rtol, "max_iter": stage_max_iter}
+        res = ilqr(model, cost, z0, us, **opts)
+        first = first or res
+        offset = len(log)
+        log.extend(replace(r, iteration=r.iteration + offset, stage=s) for r in res.log)
+        costs_all.extend(res.costs if s == 0 else res.costs[1:])
+        per_stage.append(res.iterations)
+        us = res.us
+    return replace(res, costs=np.array(costs_all), log=tuple(log), iterations=len(log),
+                   solve_time=time.perf_counter() - t0, zs_init=first.zs_init,
+                   us_init=first.us_init, stage_iterations=tuple(per_stage))
 
 
 def tracking_gains(model, zs: np.ndarray, us: np.ndarray, Q, R, QN=None) -> np.ndarray:
