@@ -207,7 +207,7 @@ def lqr_control(z, z_ref, u_ref, K, p: PlanarParams, *, error_limit=None,
                 allocation: str = "attitude_priority", tilt_schedule: bool = True,
                 max_tilt_gain: float = 2.0, tilt_limit: float | None = None,
                 rate_limit: float | None = None, torque_weight: float = 10.0,
-                extra=None) -> np.ndarray:
+                thrust_floor: float = 0.0, extra=None) -> np.ndarray:
     """Batched LQR law with error saturation, nested attitude saturation and allocation.
 
     Args:
@@ -218,6 +218,8 @@ def lqr_control(z, z_ref, u_ref, K, p: PlanarParams, *, error_limit=None,
         tilt_schedule: scale ``T`` by ``cos(theta*)/cos(theta)`` (at most ``max_tilt_gain``).
         tilt_limit: bound [rad] on the tilt the torque row asks for (nested saturation).
         rate_limit: bound [rad/s] on the angular rate the torque row asks for.
+        torque_weight: weight of the torque in the ``"weighted"`` allocation.
+        thrust_floor: lower bound on the collective thrust, as a fraction of ``m g``.
         extra: ``[..., 2]`` additional ``du`` (integral action), added before allocation.
 
     The torque row ``tau = g.e`` of ``M K`` is rewritten, exactly, as
@@ -259,6 +261,10 @@ def lqr_control(z, z_ref, u_ref, K, p: PlanarParams, *, error_limit=None,
         th_ref = np.asarray(z_ref, float)[..., TH]
         cos_now = np.maximum(np.cos(th), 1.0 / max_tilt_gain)
         T = T * np.clip(np.cos(th_ref) / cos_now, 0.0, max_tilt_gain)
+    if thrust_floor > 0:
+        # Never let the vertical loop switch the rotors off: at T = 0 no torque
+        # is available and the attitude (hence x) is uncontrolled.
+        T = np.maximum(T, thrust_floor * p.mass * p.gravity)
     if allocation == "attitude_priority":
         return allocate_attitude_priority(T, tau, p)
     if allocation == "clip":
@@ -301,7 +307,8 @@ class LQRController:
     def __init__(self, p: PlanarParams, K, z_ref=None, u_ref=None, *, Ki=None, integral_idx=(),
                  error_limit=None, allocation: str = "attitude_priority", tilt_schedule: bool = True,
                  integral_limit: float = 0.5, tilt_limit: float | None = None,
-                 rate_limit: float | None = None, torque_weight: float = 10.0):
+                 rate_limit: float | None = None, torque_weight: float = 10.0,
+                 thrust_floor: float = 0.0):
         self.p = p
         self.K = np.asarray(K, float)
         self.z_ref = np.zeros(NX) if z_ref is None else np.asarray(z_ref, float)
@@ -315,6 +322,7 @@ class LQRController:
         self.tilt_limit = tilt_limit
         self.rate_limit = rate_limit
         self.torque_weight = torque_weight
+        self.thrust_floor = thrust_floor
         self.eta = np.zeros(len(self.integral_idx))
         self.info: dict = {}
 
@@ -334,7 +342,7 @@ class LQRController:
         u = lqr_control(z, self.z_ref, self.u_ref, self.K, self.p, allocation=self.allocation,
                         extra=extra, error_limit=self.error_limit, tilt_schedule=self.tilt_schedule,
                         tilt_limit=self.tilt_limit, rate_limit=self.rate_limit,
-                        torque_weight=self.torque_weight)
+                        torque_weight=self.torque_weight, thrust_floor=self.thrust_floor)
         # A rotor at its bound means the linear law is not being applied.
         saturated = np.any((u <= self.p.u_min + 1e-9) | (u >= self.p.u_max - 1e-9), axis=-1)
         if self.integral_idx:

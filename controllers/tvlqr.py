@@ -144,7 +144,7 @@ class TVLQRController:
 
     Args:
         params: model parameters; plan: a :class:`TVLQRPlan`.
-        allocation, torque_weight, tilt_schedule, error_limit, tilt_limit, rate_limit:
+        allocation, torque_weight, tilt_schedule, error_limit, tilt_limit, rate_limit, thrust_floor:
             the saturation handling of :func:`controllers.lqr.lqr_control`.
         integral_limit: bound on each integral state [m s].
 
@@ -154,9 +154,9 @@ class TVLQRController:
     def __init__(self, params: PlanarParams, plan: TVLQRPlan, *, allocation: str = "weighted",
                  torque_weight: float = 1.0, tilt_schedule: bool = False,
                  integral_limit: float = 0.1, error_limit=None, tilt_limit: float | None = None,
-                 rate_limit: float | None = None):
+                 rate_limit: float | None = None, thrust_floor: float = 0.0):
         self.p = params
-        self.plan = plan
+        self.gains = plan
         self.allocation = allocation
         self.torque_weight = torque_weight
         self.tilt_schedule = tilt_schedule
@@ -164,14 +164,15 @@ class TVLQRController:
         self.error_limit = error_limit
         self.tilt_limit = tilt_limit
         self.rate_limit = rate_limit
+        self.thrust_floor = thrust_floor
         self.eta = np.zeros(len(plan.integral_idx))
         self.info: dict = {}
 
     def reset(self):
-        self.eta = np.zeros(len(self.plan.integral_idx))
+        self.eta = np.zeros(len(self.gains.integral_idx))
 
     def __call__(self, z, i):
-        plan = self.plan
+        plan = self.gains
         z = np.asarray(z, float)
         n = int(np.clip(i, 0, plan.horizon - 1))
         nr = int(np.clip(i, 0, plan.horizon))
@@ -181,7 +182,8 @@ class TVLQRController:
         u = lqr_control(z, plan.z_bar[nr], plan.u_bar[nr], plan.K[n], self.p,
                         allocation=self.allocation, torque_weight=self.torque_weight,
                         tilt_schedule=self.tilt_schedule, extra=extra, error_limit=self.error_limit,
-                        tilt_limit=self.tilt_limit, rate_limit=self.rate_limit)
+                        tilt_limit=self.tilt_limit, rate_limit=self.rate_limit,
+                        thrust_floor=self.thrust_floor)
         saturated = bool(np.any((u <= self.p.u_min + 1e-9) | (u >= self.p.u_max - 1e-9)))
         if len(self.eta) and not saturated:
             idx = list(plan.integral_idx)
