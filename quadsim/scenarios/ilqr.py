@@ -169,3 +169,115 @@ def build(name: str) -> Scenario:
         extras={"plan": lambda: plan(name), "problem": lambda: problem(name),
                 "envelope_criteria": _criteria(0.10, 0.10)},
     )
+
+
+def plot_plan(res, path, *, title: str = "", waypoints=None, dt: float = 0.01):
+    """Initial guess and final plan (states, thrusts) and the cost per iteration, to a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    from ..plots import STATE_LABELS
+
+    N = len(res.us)
+    t = np.arange(N + 1) * dt
+    fig, axes = plt.subplots(5, 2, figsize=(11, 12), constrained_layout=True)
+    ax = axes.ravel()
+    for j in range(6):
+        ax[j].plot(t, res.zs_init[:, j], color="0.6", lw=1.0, label="initial guess (hover)")
+        ax[j].plot(t, res.zs[:, j], color="tab:blue", lw=1.4, label="iLQR plan")
+        for tw, zw, *_ in waypoints or []:
+            if j in (0, 2, 4) or abs(tw - N * dt) < 1e-9:  # mid-flight velocities are free
+                ax[j].plot(tw, zw[j], "o", color="tab:orange", ms=5)
+        ax[j].set_ylabel(STATE_LABELS["planar"][j])
+        ax[j].grid(alpha=0.3)
+    ax[0].legend(fontsize=7)
+    for j in range(2):
+        a = ax[6 + j]
+        a.step(t[:-1], res.us_init[:, j], where="post", color="0.6", lw=1.0, label="initial guess")
+        a.step(t[:-1], res.us[:, j], where="post", color="tab:blue", lw=1.2, label="plan")
+        a.axhline(0.0, color="k", lw=0.6)
+        a.axhline(10.0, color="k", lw=0.6)
+        a.set_ylabel(f"u{j + 1} [N]")
+        a.set_xlabel("t [s]")
+        a.grid(alpha=0.3)
+    a = ax[8]
+    a.semilogy(np.arange(len(res.costs)), res.costs, ".-", lw=1.0)
+    stages = [r.stage for r in res.log]
+    for i in range(1, len(stages)):
+        if stages[i] != stages[i - 1]:
+            a.axvline(i + 0.5, color="tab:red", lw=0.8, ls="--")
+    a.set_xlabel("iteration (dashed: next continuation stage)")
+    a.set_ylabel("cost")
+    a.grid(alpha=0.3, which="both")
+    a = ax[9]
+    a.plot(res.zs_init[:, 0], res.zs_init[:, 2], color="0.6", lw=1.0)
+    a.plot(res.zs[:, 0], res.zs[:, 2], color="tab:blue", lw=1.4)
+    for tw, zw, *_ in waypoints or []:
+        a.plot(zw[0], zw[2], "o", color="tab:orange", ms=7)
+    a.set_xlabel("x [m]")
+    a.set_ylabel("y [m]")
+    a.set_aspect("equal", adjustable="datalim")
+    a.grid(alpha=0.3)
+    fig.suptitle(title or f"iLQR: {res.status.name}, {res.iterations} iterations, "
+                 f"{res.solve_time:.2f} s, cost {res.cost:.2f}")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def script_main(name: str, argv=None, *, default_out=None):
+    """The body of ``scripts/ilqr_vertical.py`` and ``scripts/ilqr_flip.py``.
+
+    Plans (once), plots the initial guess against the plan and the cost per
+    iteration, runs the closed loop (MuJoCo by default) with a Rerun recording,
+    plots it, prints the waypoint criteria and writes a JSON summary.
+    """
+    import argparse
+    import json
+    from pathlib import Path
+
+    from ..metrics import waypoint_errors
+    from ..sim import simulate
+
+    ap = argparse.ArgumentParser(description=f"{name}: iLQR plan executed with TVLQR feedback")
+    ap.add_argument("--plant", default="mujoco", choices=["mujoco", "model"])
+    ap.add_argument("--mismatch", nargs="*", default=[], help="plant mismatch, k=v (e.g. mass=1.1)")
+    ap.add_argument("--disturbance", action="store_true", help="the course disturbance (kicks)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-record", action="store_true", help="skip the Rerun recording")
+    ap.add_argument("--quick", action="store_true", help="1 s closed loop, no recording (smoke test)")
+    ap.add_argument("--out", type=Path, default=default_out)
+    a = ap.parse_args(argv)
+    a.out.mkdir(parents=True, exist_ok=True)
+    from .base import scenario
+
+    sc = scenario(name)
+    res = plan(name)
+    print(f"{name}: plan {res.status.name} after {res.iterations} iterations "
+          f"(stages {res.stage_iterations}) in {res.solve_time:.2f} s, cost {res.cost:.3f}")
+    plot_plan(res, a.out / f"{name}_plan.png", waypoints=sc.waypoints, dt=sc.params.dt)
+    record = None if (a.no_record or a.quick) else a.out / f"{name}.rrd"
+    traj = simulate(sc, plant=a.plant, disturbance=a.disturbance, mismatch=a.mismatch or None,
+                    seed=a.seed, duration=1.0 if a.quick else None, record=record)
+    traj.save(a.out / f"{name}.npz")
+    from ..plots import plot_trajectory
+
+    plot_trajectory(traj, a.out / f"{name}_closed_loop.png")
+    summary = {"scenario": name, "plant": a.plant, "mismatch": a.mismatch, "disturbance": a.disturbance,
+               "seed": a.seed, "plan": {"status": res.status.name, "iterations": res.iterations,
+                                        "stage_iterations": list(res.stage_iterations),
+                                        "solve_time_s": res.solve_time, "cost": res.cost}}
+    if not a.quick:
+        ev = sc.evaluate(traj)
+        summary["passed"] = ev["passed"]
+        summary["checks"] = [{k: c[k] for k in ("name", "value", "target", "passed")} for c in ev["checks"]]
+        summary["waypoints"] = [{k: w[k] for k in ("time", "position", "angle")} for w in waypoint_errors(traj)]
+        print("PASS" if ev["passed"] else "FAIL")
+        for c in ev["checks"]:
+            print(f"  {c['name']}: {c['value']:.4f} ({c['op']} {c['target']})")
+    if record is not None:
+        print(f"recording: {record}")
+    (a.out / f"{name}.json").write_text(json.dumps(summary, indent=1))
+    return summary
