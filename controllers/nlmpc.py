@@ -90,6 +90,16 @@ class NLMPCOptions:
         terminal_penalty: L1 weight of the soft terminal condition.
         lqr_state_weight, lqr_control_weight: weights of the pre-stabilising TVLQR.
         qp_eps_abs: ProxSuite's tolerance.
+        backend: the SQP's QP form, ``"sparse"`` (stacked) or ``"condensed"``.
+        proximal: weight [1/N^2] of a proximal term ``rho/2 |du|^2`` on the thrust step
+            (Levenberg-Marquardt damping, passed through the SQP's Hessian hook): the
+            Gauss-Newton QP of a min-max problem is almost an LP whose steps jump from
+            vertex to vertex; the damping makes the iteration settle.  It vanishes at a
+            solution (the step is zero), so it does not change the answer.
+        first_gauss_newton_phases: calls of the first solve without the damping
+            (undamped steps travel fast from the hover guess to the right basin).
+        prestabilize: write the controls as corrections to a TVLQR law (needed by the
+            condensed form; the thrust box then becomes stage rows).
     """
 
     method: str = "rk4"
@@ -97,7 +107,7 @@ class NLMPCOptions:
     epigraph_quadratic: float = 1.0
     min_compression: float | None = None
     first_iterations: int = 30
-    first_relinearize: int = 6
+    first_relinearize: int = 1
     iterations: int = 2
     first_soft_phases: int = 1
     soft_terminal_below: int = 5
@@ -105,6 +115,11 @@ class NLMPCOptions:
     lqr_state_weight: float = 1.0
     lqr_control_weight: float = 1.0
     qp_eps_abs: float = 1e-6
+    backend: str = "condensed"
+    prestabilize: bool = True
+    proximal: float = 0.0
+    first_gauss_newton_phases: int = 1
+    trust_region: tuple = ()
 
 
 class _RobustDenseQP(DenseQP):
@@ -170,6 +185,8 @@ class ChardonnayNLMPC:
     def _gains(self, xr, ur):
         """TVLQR gains ``K [N, 2, 8]`` along the warm start (the shared Riccati pass)."""
         o = self.options
+        if not o.prestabilize:
+            return np.zeros((len(ur), ch.NU, ch.NX))
         A, B = ch.jacobians(xr[:-1], ur, self.p, o.method)
         N = len(ur)
         Q = np.broadcast_to(np.eye(ch.NX) * o.lqr_state_weight, (N, ch.NX, ch.NX))
@@ -178,7 +195,7 @@ class ChardonnayNLMPC:
                             np.eye(ch.NX) * o.lqr_state_weight, np.zeros(ch.NX))
         return np.asarray(res.K)
 
-    def _ocp(self, x0, s0, xr, ur, K, soft_terminal=False):
+    def _ocp(self, x0, s0, xr, ur, K, soft_terminal=False, proximal=0.0, radius=np.inf):
         o, p = self.options, self.p
         N = len(ur)
         # u = off_k + K_k x + v,  off_k = u_ref_k - K_k x_ref_k
@@ -222,12 +239,21 @@ class ChardonnayNLMPC:
         tilt[:, S] = -1.0
         cons.append(StageConstraint.linear(tilt, np.zeros((2, NUA)), -np.inf, 0.0,
                                            np.arange(1, N + 1), name="tilt epigraph"))
-        Kz = np.zeros((N, 2, NXA))
-        Kz[:, :, :ch.NX] = K
-        Cu = np.zeros((N, 2, NUA))
-        Cu[:, 0, 0] = Cu[:, 1, 1] = 1.0
-        cons.append(StageConstraint.linear(Kz, Cu, p.u_min - off, p.u_max - off, np.arange(N),
-                                           name="thrust"))
+        u_lo = np.tile([-np.inf, -np.inf, 0.0], (N, 1))
+        u_hi = np.tile([np.inf, np.inf, np.pi / 2], (N, 1))
+        if o.prestabilize:
+            Kz = np.zeros((N, 2, NXA))
+            Kz[:, :, :ch.NX] = K
+            Cu = np.zeros((N, 2, NUA))
+            Cu[:, 0, 0] = Cu[:, 1, 1] = 1.0
+            cons.append(StageConstraint.linear(Kz, Cu, p.u_min - off, p.u_max - off, np.arange(N),
+                                               name="thrust"))
+        else:  # u = off + v: a plain box on v
+            u_lo[:, :ch.NU] = p.u_min - off
+            u_hi[:, :ch.NU] = p.u_max - off
+        # an l-infinity trust region on the correction v (v = 0 is the warm start)
+        u_lo[:, :ch.NU] = np.maximum(u_lo[:, :ch.NU], -radius)
+        u_hi[:, :ch.NU] = np.minimum(u_hi[:, :ch.NU], radius)
         if o.min_compression is not None:
             cons.append(self._seated_constraint(thrust, K, N))
         z_lo = np.full((N + 1, NXA), -np.inf)
@@ -240,9 +266,15 @@ class ChardonnayNLMPC:
                                                self.target, self.target, [N],
                                                soft=o.terminal_penalty, name="terminal"))
         x0a = np.concatenate([x0, [s0]])
-        return OCP(dynamics, jacobians, cost, x0a, u_lo=[-np.inf, -np.inf, 0.0],
-                   u_hi=[np.inf, np.inf, np.pi / 2], z_lo=z_lo, z_hi=z_hi,
-                   constraints=tuple(cons)), thrust
+        hook = None
+        if proximal > 0:
+            def hook(z, v, k, lam):
+                M = len(z)
+                Huu = np.zeros((M, NUA, NUA))
+                Huu[:, 0, 0] = Huu[:, 1, 1] = proximal
+                return np.zeros((M, NXA, NXA)), np.zeros((M, NXA, NUA)), Huu
+        return OCP(dynamics, jacobians, cost, x0a, u_lo=u_lo, u_hi=u_hi, z_lo=z_lo, z_hi=z_hi,
+                   constraints=tuple(cons), dynamics_hessian=hook), thrust
 
     def _seated_constraint(self, thrust, K, N):
         """``F(x_k, u_k) + F_min <= 0`` and the same at the end of the step, ``F(x_{k+1}, u_k)``."""
@@ -276,10 +308,11 @@ class ChardonnayNLMPC:
 
         return StageConstraint.nonlinear(fun, jac, np.arange(N), name="rod compression")
 
-    def _solve(self, x0, xr, ur, sigma, max_iter, soft_terminal=False):
+    def _solve(self, x0, xr, ur, sigma, max_iter, soft_terminal=False, proximal=None, radius=np.inf):
         K = self._gains(xr, ur)
         s0 = self._past_tilt
-        ocp, thrust = self._ocp(x0, s0, xr, ur, K, soft_terminal)
+        prox = self.options.proximal if proximal is None else proximal
+        ocp, thrust = self._ocp(x0, s0, xr, ur, K, soft_terminal, prox, radius)
         N = len(ur)
         z = np.zeros((N + 1, NXA))
         z[:, :ch.NX] = xr
@@ -288,7 +321,7 @@ class ChardonnayNLMPC:
         v = np.zeros((N, NUA))
         v[:, ch.NU] = sigma
         self.sqp.options = SQPOptions(max_iter=max_iter, qp_eps_abs=self.options.qp_eps_abs,
-                                      final_kkt=False)
+                                      final_kkt=False, backend=self.options.backend)
         res = self.sqp.solve(ocp, z, v)
         u = thrust(res.z[:-1], res.u, np.arange(N))
         return res, res.z[:, :ch.NX].copy(), np.clip(u, self.p.u_min, self.p.u_max), res.u[:, ch.NU].copy()
@@ -307,7 +340,11 @@ class ChardonnayNLMPC:
         while done < o.first_iterations:
             n = min(per, o.first_iterations - done)
             res, xs, us, sig = self._solve(x0, xr, ur, sigma, n,
-                                           soft_terminal=len(self.first_solve) < o.first_soft_phases)
+                                           soft_terminal=len(self.first_solve) < o.first_soft_phases,
+                                           proximal=0.0 if len(self.first_solve) < o.first_gauss_newton_phases
+                                           else o.proximal,
+                                           radius=o.trust_region[len(self.first_solve)]
+                                           if len(self.first_solve) < len(o.trust_region) else np.inf)
             self.first_solve.append(res)
             done += n
             if res.status in (SQPStatus.QP_FAILED, SQPStatus.INFEASIBLE):

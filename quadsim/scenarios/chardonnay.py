@@ -26,7 +26,10 @@ __all__ = ["build", "STEPS", "TARGET", "terminal_errors", "controller_for"]
 
 STEPS = 100
 TARGET = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 4.0, 0.0])
-SEATED_MIN_COMPRESSION = 1.0  # [N]
+SEATED_MIN_COMPRESSION = 1.0  # [N], the criterion
+# the controller keeps 2 % more: its constraint holds at the control steps' both
+# ends, the measure is taken at every physics step in between
+SEATED_CONTROLLER_MARGIN = 1.02  # [N]
 
 
 def terminal_errors(traj) -> dict:
@@ -73,7 +76,7 @@ def build(name: str) -> Scenario:
         raise ValueError(f"{name!r} is not built by quadsim.scenarios.chardonnay")
     seated = name == "chardonnay_seated"
     p = get_params("chardonnay2021")
-    options = {"min_compression": SEATED_MIN_COMPRESSION} if seated else {}
+    options = {"min_compression": SEATED_CONTROLLER_MARGIN} if seated else {}
     desc = ("Flying Chardonnay: rest-to-rest shift of 4 m north in 2 s (100 steps at 50 Hz), "
             "thrust in [0, 80] N, shrinking-horizon NLMPC minimising the largest cup tilt "
             "(course spill rule)")
