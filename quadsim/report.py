@@ -290,14 +290,15 @@ def _edge_lines(doc) -> str:
     for e in edge:
         where = "" if e.get("y") is None or y is None else f"{_e(y)} = {_num(e['y'])}: "
         if e.get("x_lo") is None:
-            items.append(f"<li>{where}<b>none</b> (fails at the nominal {_e(x)})</li>")
+            items.append(f"<li>{where}<b>none</b></li>")
         else:
             lo = ("&le; " if e.get("open_lo") else "") + _num(e["x_lo"])
             hi = _num(e["x_hi"]) + (" or more (grid edge)" if e.get("open_hi") else "")
-            items.append(f"<li>{where}{_e(x)} from {lo} to {hi}</li>")
+            note = "" if e.get("nominal_inside", True) else f" <i>(the nominal {_e(x)} fails)</i>"
+            items.append(f"<li>{where}{_e(x)} from {lo} to {hi}{note}</li>")
     dist = doc.get("disturbance") or [False]
     label = "with the course disturbance" if dist[-1] else "without disturbance"
-    return (f"<p>Envelope edge ({label}): the range around the nominal value where at least "
+    return (f"<p>Envelope edge ({label}): the range (around the nominal value when it succeeds) where at least "
             f"{100 * thr:.0f} % of the seeds succeed:</p><ul>{''.join(items)}</ul>")
 
 

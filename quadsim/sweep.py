@@ -569,8 +569,11 @@ def success_grid(cells: Sequence[dict], x: Axis, y: Axis | None, *, disturbance=
 
 
 def envelope_edge(cells, x: Axis, y: Axis | None, *, threshold: float = 0.9, disturbance=None) -> list[dict]:
-    """For each value of ``y``: the contiguous range of ``x`` around the nominal value
-    (the grid value nearest to no mismatch) where the success rate is >= ``threshold``."""
+    """For each value of ``y``: the contiguous range of ``x`` where the success rate is
+    >= ``threshold``: the one around the nominal value (the grid value nearest to no
+    mismatch) if the nominal succeeds, else the widest one (``nominal_inside`` False);
+    ``x_lo``/``x_hi`` None when no grid value succeeds.  ``open_lo``/``open_hi`` flag a
+    range that reaches the grid's end (the envelope may go further)."""
     if x.sampled or (y is not None and y.sampled):
         return []
     g = success_grid(cells, x, y, disturbance=disturbance)
@@ -578,18 +581,25 @@ def envelope_edge(cells, x: Axis, y: Axis | None, *, threshold: float = 0.9, dis
     i0 = int(np.argmin([abs(v - nominal) for v in x.values]))
     out = []
     for j in range(g.shape[0]):
-        row = g[j]
+        inside = g[j] >= threshold  # NaN (no runs) counts as outside
         yv = None if y is None else y.values[j]
-        if not (row[i0] >= threshold):
-            out.append({"y": yv, "x_lo": None, "x_hi": None})
+        runs, i = [], 0
+        while i < len(inside):
+            if inside[i]:
+                k = i
+                while k + 1 < len(inside) and inside[k + 1]:
+                    k += 1
+                runs.append((i, k))
+                i = k + 1
+            else:
+                i += 1
+        if not runs:
+            out.append({"y": yv, "x_lo": None, "x_hi": None, "nominal_inside": False})
             continue
-        lo = hi = i0
-        while lo > 0 and row[lo - 1] >= threshold:
-            lo -= 1
-        while hi < len(row) - 1 and row[hi + 1] >= threshold:
-            hi += 1
-        out.append({"y": yv, "x_lo": x.values[lo], "x_hi": x.values[hi],
-                    "open_lo": lo == 0, "open_hi": hi == len(row) - 1})
+        around = [r for r in runs if r[0] <= i0 <= r[1]]
+        lo, hi = around[0] if around else max(runs, key=lambda r: (r[1] - r[0], -abs((r[0] + r[1]) / 2 - i0)))
+        out.append({"y": yv, "x_lo": x.values[lo], "x_hi": x.values[hi], "nominal_inside": bool(around),
+                    "open_lo": lo == 0, "open_hi": hi == len(inside) - 1})
     return out
 
 
@@ -1041,6 +1051,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--heatmap", default=None, metavar="X,Y", help="heat-map axes (default: first two)")
     parser.add_argument("--edge-threshold", type=float, default=0.9,
                         help="success rate counted as inside the envelope (default 0.9)")
+    parser.add_argument("--code-version", default=None,
+                        help="code version in the run keys (default: a hash of the simulation code); "
+                             "pass an old sweep's to reuse its runs after edits you know change no result")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -1056,11 +1069,12 @@ def _summary_lines(res: SweepResult) -> list[str]:
         for e in res.edge:
             where = "  " if e["y"] is None else f"  at {_edge_y_name(res)}={e['y']:g}: "
             if e["x_lo"] is None:
-                lines.append(f"{where}none (fails at the nominal {xname})")
+                lines.append(f"{where}none")
             else:
                 lo = ("<=" if e.get("open_lo") else "") + f"{e['x_lo']:g}"
                 hi = f"{e['x_hi']:g}" + ("+" if e.get("open_hi") else "")
-                lines.append(f"{where}{xname} {lo} .. {hi}")
+                note = "" if e.get("nominal_inside", True) else f" (not the nominal {xname})"
+                lines.append(f"{where}{xname} {lo} .. {hi}{note}")
     if not res.complete:
         lines.append(f"incomplete: {len(res.runs)} of {res.config['n_planned']} runs; "
                      "run the same command again to resume")
@@ -1093,7 +1107,8 @@ def run_cli(args) -> int:
                         fixed=args.fixed or None, plant=args.plant, duration=args.duration,
                         workers=args.workers, scheduler=args.scheduler, out_dir=out,
                         resume=not args.no_resume, progress=not args.no_progress, limit=args.limit,
-                        chunksize=args.chunksize, heatmap=heat, edge_threshold=args.edge_threshold)
+                        chunksize=args.chunksize, heatmap=heat, edge_threshold=args.edge_threshold,
+                        code=args.code_version)
     except KeyboardInterrupt:
         print("\nquadsim sweep: interrupted; finished runs are saved, run the same command to resume",
               file=sys.stderr)

@@ -216,16 +216,31 @@ def test_outputs_agree_with_the_runs(reference, tmp_path):
         assert len(list(csv.DictReader(fh))) == 12
     png = (tmp_path / "heatmap.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
-    # envelope edge (with the disturbance, the last setting): the mass range around 1.0
-    # whose success rate is >= 0.9, for each motor lag
+    # envelope edge (with the disturbance, the last setting): the mass range whose success
+    # rate is >= 0.9, for each motor lag
     g = sweep.success_grid(res.cells, res.axes[0], res.axes[1], disturbance=True)
     for j, e in enumerate(doc["envelope_edge"]):
         inside = [v for v, s in zip(res.axes[0].values, g[j]) if s >= 0.9]
         if e["x_lo"] is None:
-            assert g[j][1] < 0.9
+            assert not inside
         else:
-            assert e["x_lo"] <= 1.0 <= e["x_hi"] and e["x_lo"] in inside and e["x_hi"] in inside
-            assert 4.0 not in inside
+            assert e["x_lo"] in inside and e["x_hi"] in inside and 4.0 not in inside
+            assert e["nominal_inside"] == (1.0 in inside)
+
+
+def test_envelope_edge_ranges():
+    x = Axis("mass", values=(0.6, 0.8, 1.0, 1.2, 1.4, 1.6))
+    y = Axis("motor_lag", values=(0.0, 0.1, 0.2))
+    rates = [[1, 1, 1, 0, 1, 1],   # around the nominal: 0.6..1.0, open at the low end
+             [1, 0, 0, 1, 1, 1],   # nominal fails: the widest range, 1.2..1.6
+             [0, 0, 0, 0, 0, 0]]   # nothing
+    cells = [{"mass": xv, "motor_lag": yv, "disturbance": True, "n": 10, "passed": 10 * rates[j][i]}
+             for j, yv in enumerate(y.values) for i, xv in enumerate(x.values)]
+    e = sweep.envelope_edge(cells, x, y, threshold=0.9)
+    assert (e[0]["x_lo"], e[0]["x_hi"], e[0]["nominal_inside"], e[0]["open_lo"], e[0]["open_hi"]) == \
+        (0.6, 1.0, True, True, False)
+    assert (e[1]["x_lo"], e[1]["x_hi"], e[1]["nominal_inside"], e[1]["open_hi"]) == (1.2, 1.6, False, True)
+    assert e[2]["x_lo"] is None and [d["y"] for d in e] == [0.0, 0.1, 0.2]
 
 
 def test_success_grid_pools_other_axes():
