@@ -13,6 +13,7 @@ import argparse
 import csv
 import json
 import math
+import os
 import sys
 
 import numpy as np
@@ -153,7 +154,8 @@ def test_reference_sweep_has_passes_fails_and_failed_runs(reference):
 def test_process_pool_gives_the_same_table(reference):
     pooled = run_sweep(tiny_hover, GRID, SEEDS, workers=2, progress=False, chunksize=3, **KW)
     assert pooled.table() == reference.table()
-    assert len({r["worker"] for r in pooled.runs}) == 2  # really two processes
+    # really other processes (how many of the two got work depends on their start-up)
+    assert all(int(r["worker"].rsplit(":", 1)[1]) != os.getpid() for r in pooled.runs)
 
 
 def test_dask_local_cluster_gives_the_same_table(reference):
