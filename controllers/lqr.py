@@ -16,30 +16,37 @@ stages until ``P`` stops changing.  :func:`dlqr` is checked against
 Controller (:class:`LQRController`)::
 
     e = sat(z - z*)            (theta wrapped to (-pi, pi], then clipped per component)
-    w = w* + M K e             (w = [T, tau] = [u1 + u2, r (u1 - u2)], M u = w)
-    T <- T cos(theta*) / cos(theta)          (tilt gain schedule, optional)
-    u = allocate(w)            (attitude priority: tau first, then T, inside [u_min, u_max])
+    [T, tau] = w* + M K e      (M u = [u1 + u2, r (u1 - u2)]: collective thrust, torque)
+    tau rewritten as g_w (omega_e - sat(omega_d)), omega_d from sat(theta_d)   (nested saturations)
+    T <- T cos(theta*) / cos(theta)          (tilt gain schedule)
+    u = allocate(T, tau)       (weighted least squares inside [u_min, u_max])
 
 Why each piece (the course disturbance kicks vx, vy by up to 1 m/s and omega
-by up to 1 rad/s every second, errors far outside the hover linearization):
+by up to 1 rad/s every second, errors far outside the hover linearization;
+``docs/lqr.md`` has the measurements):
 
-* *Error saturation* bounds what the position and velocity feedback can ask
-  for, so a large error produces a bounded tilt request instead of a
-  saturating thrust pattern that the hover model does not describe.
-* *Attitude-priority allocation*: with both rotors in [u_min, u_max] the
-  torque and the collective thrust compete.  Clipping each rotor separately
-  (the naive way) silently changes the torque, often its sign, and the drone
-  keeps rotating.  Keeping ``tau`` and giving up collective thrust keeps the
-  attitude loop linear (it is the fast inner loop all other channels rely on);
-  the vertical channel loses a little thrust for a few steps.
+* *Nested saturations* (Teel): the torque row of the LQR gain is, exactly,
+  a cascade position -> desired tilt -> desired rate -> torque.  Saturating
+  the desired tilt and rate changes nothing near hover and stops the
+  integrator chain ``x -> vx -> theta -> omega`` from winding up when the
+  torque saturates: without them, position weights above the seeds' make the
+  drone diverge under the kicks (the issue's observation).
+* *Weighted allocation*: with both rotors in [u_min, u_max] the torque and
+  the collective thrust compete.  Clipping each rotor (the seeds' way)
+  silently changes the torque; strict attitude priority keeps the torque but
+  then max torque forces ``T = u_max`` and a drone kicked upwards climbs
+  further.  The box-constrained least squares ``(s - s*)^2 + w (d - d*)^2``
+  (``s``, ``d`` the rotor mean and half-difference) interpolates; ``w ~ 4``
+  was best in the sweeps.
+* *Error saturation* bounds what the position feedback can ask for.
 * *Tilt gain scheduling*: at tilt ``theta`` the vertical input gain of the
   collective thrust is ``cos(theta)/m`` instead of ``1/m``; dividing ``T`` by
   ``cos(theta)`` (bounded) keeps the vertical closed loop the one designed at
   hover, so a tilted drone does not sink while it brakes horizontally.
-* *Integral action* (optional, LQI): position-error integrals appended to the
-  state and weighted in the same Riccati design, with conditional integration
-  (frozen while the allocation saturates) as anti-windup.  It removes the
-  steady offset a mass mismatch causes (the model's hover thrust is wrong).
+* *Integral action* (LQI): the height error's integral appended to the state
+  and weighted in the same Riccati design, with conditional integration
+  (frozen while a rotor is at its bound) as anti-windup.  It removes the
+  offset a mass mismatch causes (the model's hover thrust is wrong).
 """
 
 from __future__ import annotations
@@ -207,19 +214,18 @@ def lqr_control(z, z_ref, u_ref, K, p: PlanarParams, *, error_limit=None,
                 allocation: str = "attitude_priority", tilt_schedule: bool = True,
                 max_tilt_gain: float = 2.0, tilt_limit: float | None = None,
                 rate_limit: float | None = None, torque_weight: float = 10.0,
-                thrust_floor: float = 0.0, extra=None) -> np.ndarray:
+                extra=None) -> np.ndarray:
     """Batched LQR law with error saturation, nested attitude saturation and allocation.
 
     Args:
         z: ``[..., 6]`` states; z_ref: ``[..., 6]``; u_ref: ``[..., 2]`` operating point.
         K: ``[2, 6]`` gain (``du = K e``).
         error_limit: ``[6]`` per-component bound on ``|e|`` (inf: none); None: no saturation.
-        allocation: ``"attitude_priority"`` or ``"clip"``.
+        allocation: ``"weighted"``, ``"attitude_priority"`` or ``"clip"``.
         tilt_schedule: scale ``T`` by ``cos(theta*)/cos(theta)`` (at most ``max_tilt_gain``).
         tilt_limit: bound [rad] on the tilt the torque row asks for (nested saturation).
         rate_limit: bound [rad/s] on the angular rate the torque row asks for.
         torque_weight: weight of the torque in the ``"weighted"`` allocation.
-        thrust_floor: lower bound on the collective thrust, as a fraction of ``m g``.
         extra: ``[..., 2]`` additional ``du`` (integral action), added before allocation.
 
     The torque row ``tau = g.e`` of ``M K`` is rewritten, exactly, as
@@ -261,10 +267,6 @@ def lqr_control(z, z_ref, u_ref, K, p: PlanarParams, *, error_limit=None,
         th_ref = np.asarray(z_ref, float)[..., TH]
         cos_now = np.maximum(np.cos(th), 1.0 / max_tilt_gain)
         T = T * np.clip(np.cos(th_ref) / cos_now, 0.0, max_tilt_gain)
-    if thrust_floor > 0:
-        # Never let the vertical loop switch the rotors off: at T = 0 no torque
-        # is available and the attitude (hence x) is uncontrolled.
-        T = np.maximum(T, thrust_floor * p.mass * p.gravity)
     if allocation == "attitude_priority":
         return allocate_attitude_priority(T, tau, p)
     if allocation == "clip":
@@ -307,8 +309,7 @@ class LQRController:
     def __init__(self, p: PlanarParams, K, z_ref=None, u_ref=None, *, Ki=None, integral_idx=(),
                  error_limit=None, allocation: str = "attitude_priority", tilt_schedule: bool = True,
                  integral_limit: float = 0.5, tilt_limit: float | None = None,
-                 rate_limit: float | None = None, torque_weight: float = 10.0,
-                 thrust_floor: float = 0.0):
+                 rate_limit: float | None = None, torque_weight: float = 10.0):
         self.p = p
         self.K = np.asarray(K, float)
         self.z_ref = np.zeros(NX) if z_ref is None else np.asarray(z_ref, float)
@@ -322,7 +323,6 @@ class LQRController:
         self.tilt_limit = tilt_limit
         self.rate_limit = rate_limit
         self.torque_weight = torque_weight
-        self.thrust_floor = thrust_floor
         self.eta = np.zeros(len(self.integral_idx))
         self.info: dict = {}
 
@@ -342,7 +342,7 @@ class LQRController:
         u = lqr_control(z, self.z_ref, self.u_ref, self.K, self.p, allocation=self.allocation,
                         extra=extra, error_limit=self.error_limit, tilt_schedule=self.tilt_schedule,
                         tilt_limit=self.tilt_limit, rate_limit=self.rate_limit,
-                        torque_weight=self.torque_weight, thrust_floor=self.thrust_floor)
+                        torque_weight=self.torque_weight)
         # A rotor at its bound means the linear law is not being applied.
         saturated = np.any((u <= self.p.u_min + 1e-9) | (u >= self.p.u_max - 1e-9), axis=-1)
         if self.integral_idx:

@@ -144,7 +144,7 @@ class TVLQRController:
 
     Args:
         params: model parameters; plan: a :class:`TVLQRPlan`.
-        allocation, torque_weight, tilt_schedule, error_limit, tilt_limit, rate_limit, thrust_floor:
+        allocation, torque_weight, tilt_schedule, error_limit, tilt_limit, rate_limit:
             the saturation handling of :func:`controllers.lqr.lqr_control`.
         integral_limit: bound on each integral state [m s].
 
@@ -154,7 +154,7 @@ class TVLQRController:
     def __init__(self, params: PlanarParams, plan: TVLQRPlan, *, allocation: str = "weighted",
                  torque_weight: float = 1.0, tilt_schedule: bool = False,
                  integral_limit: float = 0.1, error_limit=None, tilt_limit: float | None = None,
-                 rate_limit: float | None = None, thrust_floor: float = 0.0):
+                 rate_limit: float | None = None):
         self.p = params
         self.gains = plan
         self.allocation = allocation
@@ -164,7 +164,6 @@ class TVLQRController:
         self.error_limit = error_limit
         self.tilt_limit = tilt_limit
         self.rate_limit = rate_limit
-        self.thrust_floor = thrust_floor
         self.eta = np.zeros(len(plan.integral_idx))
         self.info: dict = {}
 
@@ -182,8 +181,7 @@ class TVLQRController:
         u = lqr_control(z, plan.z_bar[nr], plan.u_bar[nr], plan.K[n], self.p,
                         allocation=self.allocation, torque_weight=self.torque_weight,
                         tilt_schedule=self.tilt_schedule, extra=extra, error_limit=self.error_limit,
-                        tilt_limit=self.tilt_limit, rate_limit=self.rate_limit,
-                        thrust_floor=self.thrust_floor)
+                        tilt_limit=self.tilt_limit, rate_limit=self.rate_limit)
         saturated = bool(np.any((u <= self.p.u_min + 1e-9) | (u >= self.p.u_max - 1e-9)))
         if len(self.eta) and not saturated:
             idx = list(plan.integral_idx)

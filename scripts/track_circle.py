@@ -5,7 +5,8 @@ For each scenario, without and with the course disturbance: saves the run
 (``.rrd``: the reference circle, the travelled path, the kicks); prints the
 position RMS after 1 s, the time back within 5 cm after each kick and the
 scenario's criteria.  ``--compare-naive`` adds the seeds' naive linearization
-(theta held, hover thrust) next to the flat one.
+(theta held, hover thrust; plain TVLQR without the nested saturations, which
+are centred on the linearization point) next to the flat one.
 
     .venv/bin/python scripts/track_circle.py [--seed 0] [--mismatch mass=0.8] [--compare-naive] [--quick]
 """
@@ -46,11 +47,10 @@ def main(argv=None):
             if lin == "naive":
                 from controllers.tvlqr import TVLQRController
 
-                d = sc.extras["design"]
+                # No nested saturations here: they are centred on the linearization
+                # point, and around theta = pi/4 they exclude the tilt the circle needs.
                 _, plan = circle_plan(sc.params, theta=sc.extras["theta_des"] or 0.0, linearize="naive")
-                ctrl_factory = lambda plan=plan, d=d: TVLQRController(  # noqa: E731
-                    sc.params, plan, torque_weight=d["torque_weight"], tilt_limit=d["tilt_limit"],
-                    rate_limit=d["rate_limit"], tilt_schedule=True)
+                ctrl_factory = lambda plan=plan: TVLQRController(sc.params, plan)  # noqa: E731
             for case, dist in (("calm", False), ("kicks", True)):
                 stem = a.out / f"{name}_{lin}_{case}"
                 record = None if (a.no_record or a.quick) else stem.with_suffix(".rrd")
