@@ -27,10 +27,12 @@ optimality), the two updates above reduce exactly to::
     P <- Q_zz - M'M,   M = L^{-1} Q_uz,f   (L L' = Q_uu,ff, so P stays symmetric),
     p <- Q_z + Q_uz'k.
 
-The loop stacks ``[A B]`` and the stage cost ``[[Q, S'], [S, R]]`` so each stage
-costs a handful of small matrix products; for ``nu = 2`` (both drones) the
-Cholesky factor, the box QP and the inverse are scalar closed forms instead of
-LAPACK calls, which is what makes an ``N = 1000`` pass take milliseconds.
+For ``nu = 2`` (both drones) the loop works in augmented coordinates
+``[dz, 1, du]``: one product ``W_n + [A c B; 0 1 0]' [P p; p' *] [A c B; 0 1 0]``
+gives every ``Q_*`` term, and where the box is inactive one Schur complement
+updates ``P`` and ``p`` together; the 2x2 Cholesky factor and the box QP are
+scalar closed forms, and the unclamped gains are solved for all stages at once
+after the loop.  Per-stage numpy calls, not flops, are the cost at this size.
 ``tests/test_riccati.py`` checks it against the plain recursion above
 (:func:`backward_pass_reference`).
 """
@@ -169,42 +171,54 @@ def backward_pass(A, B, Q, q, R, r, QN, qN, *, S=None, c=None, reg: float = 0.0,
     bounded = du_lo is not None
     if bounded != (du_hi is not None):
         raise ValueError("give both du_lo and du_hi, or neither")
-    nz = nx + nu
-    # Stacked stage data: AB = [A B] [N, nx, nz], W = [[Q, S'], [S, R + reg I]], w = [q; r].
-    AB = np.concatenate([A, B], axis=2)
-    ABt = np.ascontiguousarray(AB.transpose(0, 2, 1))
-    W = np.zeros((N, nz, nz))
-    W[:, :nx, :nx] = Q
-    W[:, nx:, nx:] = R
+    # Augmented coordinates xi = [dz, 1, du] (na = nx + 1 + nu): the affine terms ride
+    # along as the "1" state, so one product H = W + ABa' Pa ABa per stage gives
+    # Q_zz, Q_z, Q_uz, Q_u and Q_uu together, and one Schur complement updates P and p.
+    ia, iu = nx, nx + 1  # index of the affine state, first control
+    na = nx + 1 + nu
+    ABa = np.zeros((N, nx + 1, na))
+    ABa[:, :nx, :nx] = A
+    if c is not None:
+        ABa[:, :nx, ia] = c
+    ABa[:, :nx, iu:] = B
+    ABa[:, ia, ia] = 1.0
+    ABat = ABa.transpose(0, 2, 1).copy()
+    Wa = np.zeros((N, na, na))
+    Wa[:, :nx, :nx] = Q
+    qs = _as_stack(q, N, (nx,))
+    rs = _as_stack(r, N, (nu,))
+    Wa[:, :nx, ia] = qs
+    Wa[:, ia, :nx] = qs
+    Wa[:, iu:, ia] = rs
+    Wa[:, ia, iu:] = rs
+    Wa[:, iu:, iu:] = R
+    if reg:
+        Wa[:, iu, iu] += reg
+        Wa[:, iu + 1, iu + 1] += reg
     if S is not None:
         S = np.asarray(S, float)
-        W[:, nx:, :nx] = S
-        W[:, :nx, nx:] = S.transpose(0, 2, 1)
-    w = np.concatenate([_as_stack(q, N, (nx,)), _as_stack(r, N, (nu,))], axis=1)
+        Wa[:, iu:, :nx] = S
+        Wa[:, :nx, iu:] = S.transpose(0, 2, 1)
     if bounded:
         lo = np.asarray(du_lo, float).tolist()
         hi = np.asarray(du_hi, float).tolist()
-    cs = None if c is None else np.asarray(c, float)
     K = np.zeros((N, nu, nx))
     k = np.zeros((N, nu))
-    P = np.empty((N + 1, nx, nx))
-    p = np.empty((N + 1, nx))
+    Hs = [None] * N
+    Pas = [None] * (N + 1)
     clamped = np.zeros((N, nu), dtype=bool)
-    P[N] = QN
-    p[N] = qN
-    Pn, pn = P[N], p[N]
-    d1 = d2 = 0.0
+    done = np.zeros(N, dtype=bool)  # gains already written by the clamped branch
+    Pa = np.zeros((nx + 1, nx + 1))
+    Pa[:nx, :nx] = QN
+    Pa[:nx, ia] = qN
+    Pa[ia, :nx] = qN
+    Pas[N] = Pa
     sqrt = math.sqrt
+    Linv = np.zeros((2, 2))
     for n in range(N - 1, -1, -1):
-        if cs is not None:
-            pn = pn + Pn @ cs[n]
-        H = W[n] + ABt[n] @ (Pn @ AB[n])
-        g = w[n] + ABt[n] @ pn
-        Quz = H[nx:, :nx]
-        (h11, h12), (_, h22) = H[nx:, nx:].tolist()
-        h11 += reg
-        h22 += reg
-        g1, g2 = g[nx:].tolist()
+        H = Wa[n] + ABat[n] @ (Pa @ ABa[n])
+        Hs[n] = H
+        (g1, h11, h12), (g2, _, h22) = H[iu:, ia:].tolist()
         # Cholesky of the 2x2 Q_uu in scalars (also the positive-definiteness test).
         if not h11 > 0.0:
             raise NotPositiveDefinite(n)
@@ -213,33 +227,57 @@ def backward_pass(A, B, Q, q, R, r, QN, qN, *, S=None, c=None, reg: float = 0.0,
         s22 = h22 - l21 * l21
         if not s22 > 0.0:
             raise NotPositiveDefinite(n)
+        inside = True
         if bounded:
-            k1, k2, c1, c2 = _box_qp2(h11, h12, h22, g1, g2, lo[n][0], lo[n][1], hi[n][0], hi[n][1])
-            clamped[n] = (c1, c2)
-        else:
             det = h11 * h22 - h12 * h12
             k1 = (h12 * g2 - h22 * g1) / det
             k2 = (h12 * g1 - h11 * g2) / det
-            c1 = c2 = False
-        Kn = K[n]
-        if not c1 and not c2:
+            lo1, lo2 = lo[n]
+            hi1, hi2 = hi[n]
+            inside = lo1 <= k1 <= hi1 and lo2 <= k2 <= hi2
+        if inside:
             l22 = sqrt(s22)
-            # M = L^{-1} Q_uz; K = -L^{-T} M
-            M = np.array(((1.0 / l11, 0.0), (-l21 / (l11 * l22), 1.0 / l22))) @ Quz
-            Kn[:] = np.array(((-1.0 / l11, l21 / (l11 * l22)), (0.0, -1.0 / l22))) @ M
-            Pnew = H[:nx, :nx] - M.T @ M
-        elif c1 and c2:
-            Pnew = H[:nx, :nx]
+            # L^{-1} written in place: building a small array costs more than the product.
+            Linv[0, 0] = 1.0 / l11
+            Linv[1, 0] = -l21 / (l11 * l22)
+            Linv[1, 1] = 1.0 / l22
+            M = Linv @ H[iu:, :iu]
+            Pa = H[:iu, :iu] - M.T @ M
         else:
-            i, hii = (1, h22) if c1 else (0, h11)
-            m = Quz[i] / sqrt(hii)
-            Kn[i] = m / -sqrt(hii)
-            Pnew = H[:nx, :nx] - np.outer(m, m)
-        k[n] = (k1, k2)
-        Pn = P[n] = Pnew
-        pn = p[n] = g[:nx] + k1 * Quz[0] + k2 * Quz[1]
-        d1 += k1 * g1 + k2 * g2
-        d2 += 0.5 * (h11 * k1 * k1 + 2.0 * h12 * k1 * k2 + h22 * k2 * k2)
+            k1, k2, c1, c2 = _box_qp2(h11, h12, h22, g1, g2, lo1, lo2, hi1, hi2)
+            clamped[n] = (c1, c2)
+            done[n] = True
+            k[n] = (k1, k2)
+            Quz = H[iu:, :nx]
+            Pa = H[:iu, :iu].copy()
+            if not c1 and not c2:
+                l22 = sqrt(s22)
+                M = np.array(((1.0 / l11, 0.0), (-l21 / (l11 * l22), 1.0 / l22))) @ Quz
+                K[n] = np.array(((-1.0 / l11, l21 / (l11 * l22)), (0.0, -1.0 / l22))) @ M
+                Pa[:nx, :nx] -= M.T @ M
+            elif not (c1 and c2):
+                i, hii = (1, h22) if c1 else (0, h11)
+                m = Quz[i] / sqrt(hii)
+                K[n, i] = m / -sqrt(hii)
+                Pa[:nx, :nx] -= np.outer(m, m)
+            pz = H[:nx, ia] + k1 * Quz[0] + k2 * Quz[1]
+            Pa[:nx, ia] = pz
+            Pa[ia, :nx] = pz
+        Pas[n] = Pa
+    Pas = np.array(Pas)
+    P = np.ascontiguousarray(Pas[:, :nx, :nx])
+    p = np.ascontiguousarray(Pas[:, :nx, ia])
+    Hs = np.array(Hs)
+    # Gains of the stages solved without clamping, all at once: [K k] = -Q_uu^{-1} [Q_uz Q_u].
+    free = ~done
+    if free.any():
+        G = -np.linalg.solve(Hs[free][:, iu:, iu:], Hs[free][:, iu:, :iu])
+        K[free] = G[:, :, :nx]
+        k[free] = G[:, :, ia]
+    Qu = Hs[:, iu:, ia]
+    Quu = Hs[:, iu:, iu:]
+    d1 = float(np.einsum("ni,ni->", k, Qu))
+    d2 = float(0.5 * np.einsum("ni,nij,nj->", k, Quu, k))
     return BackwardPassResult(K=K, k=k, P=P, p=p, expected_decrease=(d1, d2), clamped=clamped)
 
 
