@@ -129,8 +129,8 @@ class _RobustDenseQP(DenseQP):
     (feasible, badly scaled) QPs infeasible; 1e-9 only stops on real infeasibility.
     """
 
-    def _make(self, n: int, n_eq: int, n_in: int):
-        qp = super()._make(n, n_eq, n_in)
+    def _make(self, *dims):
+        qp = super()._make(*dims)
         qp.settings.eps_primal_inf = 1e-9
         qp.settings.eps_dual_inf = 1e-9
         return qp

@@ -1,0 +1,106 @@
+"""Chardonnay NLMPC: its OCP pieces against finite differences, the epigraph's exactness,
+and the issue's closed-loop targets on the MuJoCo plant (``chardonnay``)."""
+
+import numpy as np
+import pytest
+
+import quadsim
+from controllers.nlmpc import NUA, NXA, S, ChardonnayNLMPC, NLMPCOptions
+from quadsim import chardonnay as ch
+from quadsim import spill
+from quadsim.params import get_params
+from quadsim.scenarios.chardonnay import TARGET, terminal_errors
+
+P = get_params("chardonnay2021")
+RNG = np.random.default_rng(5)
+
+
+def _fd(fun, x, eps=1e-6):
+    cols = []
+    for j in range(x.shape[-1]):
+        e = np.zeros(x.shape[-1])
+        e[j] = eps
+        cols.append((fun(x + e) - fun(x - e)) / (2 * eps))
+    return np.stack(cols, -1)
+
+
+def _ocp_pieces(min_compression=None):
+    ctrl = ChardonnayNLMPC(P, steps=6, options=NLMPCOptions(min_compression=min_compression))
+    xr = ch.rollout(np.zeros(8), np.tile([11.0, 9.5], (6, 1)), P, "rk4")
+    ur = np.tile([11.0, 9.5], (6, 1))
+    K = ctrl._gains(xr, ur)
+    ocp, thrust = ctrl._ocp(np.zeros(8), 0.0, xr, ur, K)
+    return ctrl, ocp, thrust, xr, ur, K
+
+
+def test_prestabilised_dynamics_jacobians_match_finite_differences():
+    _, ocp, thrust, xr, ur, K = _ocp_pieces()
+    k = np.arange(6)
+    z = np.concatenate([xr[:-1] + RNG.normal(scale=0.05, size=(6, 8)), RNG.uniform(0, 1, (6, 1))], 1)
+    v = RNG.normal(scale=0.5, size=(6, NUA))
+    A, B = ocp.jacobians(z, v, k)
+    np.testing.assert_allclose(A, _fd(lambda zz: ocp.dynamics(zz, v, k), z), atol=1e-6)
+    np.testing.assert_allclose(B, _fd(lambda vv: ocp.dynamics(z, vv, k), v), atol=1e-6)
+    # the law u = u_ref + K (x - x_ref) + v is the identity at the warm start
+    np.testing.assert_allclose(thrust(np.concatenate([xr[:-1], np.zeros((6, 1))], 1), np.zeros((6, 3)), k), ur)
+
+
+def test_seated_constraint_jacobians_match_finite_differences():
+    _, ocp, thrust, *_ = _ocp_pieces(min_compression=1.0)
+    c = [c for c in ocp.constraints if c.name == "rod compression"][0]
+    k = c.stages
+    z = np.concatenate([RNG.normal(scale=0.2, size=(len(k), 8)), np.zeros((len(k), 1))], 1)
+    v = RNG.normal(scale=0.5, size=(len(k), NUA))
+    Gz, Gu = c.jac(z, v, k)
+    np.testing.assert_allclose(Gz, _fd(lambda zz: c.fun(zz, v, k), z), atol=1e-6)
+    np.testing.assert_allclose(Gu, _fd(lambda vv: c.fun(z, vv, k), v), atol=1e-6)
+    # the rows are F(x_k, u_k) + F_min and F(x_{k+1}, u_k) + F_min
+    u = thrust(z, v, k)
+    x1 = ch.discrete_step(z[:, :8], u, P, "rk4")
+    np.testing.assert_allclose(c.fun(z, v, k), np.stack([ch.rod_force(z[:, :8], u, P),
+                                                         ch.rod_force(x1, u, P)], -1) + 1.0)
+
+
+def test_epigraph_is_the_largest_tilt_and_the_plan_meets_its_constraints(chardonnay_run):
+    """The first, full-horizon plan: s_N is the largest planned tilt, the plan rests at the target."""
+    sc, traj, ctrl = chardonnay_run
+    res = ctrl.first_solve[-1]
+    z = res.z
+    alpha = z[:, ch.TH] + z[:, ch.GA]
+    assert np.all(np.abs(alpha[1:]) <= z[1:, S] + 1e-5)   # |alpha_k| <= s_k
+    assert np.all(np.diff(z[:, S]) >= -1e-5)               # s is a running maximum (to the defects)
+    # exactness: nothing pays for s above the largest tilt
+    assert z[-1, S] == pytest.approx(np.abs(alpha).max(), abs=1e-4)
+    np.testing.assert_allclose(z[-1, :8], TARGET, atol=1e-3)
+    # the plan alone already keeps more than 84 % (the course rule at the control steps)
+    assert 1 - np.tan(z[-1, S]) / 3.9 >= 0.84
+
+
+def test_controller_returns_finite_bounded_thrusts_far_from_its_plan(chardonnay_run):
+    _, _, ctrl = chardonnay_run
+    u = ctrl(np.array([1.0, -1.0, 0.4, 2.0, -0.3, 1.0, -0.5, 0.3]), 99)
+    assert u.shape == (2,) and np.all(np.isfinite(u)) and np.all((u >= 0) & (u <= 80))
+    assert set(ctrl.info) >= {"solve_time", "iterations", "status"}
+    u = ctrl(TARGET, 140)  # after the manoeuvre: hold the target
+    np.testing.assert_allclose(u, ch.hover_control(P), atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def chardonnay_run():
+    sc = quadsim.scenario("chardonnay")
+    ctrl = sc.controller()
+    return sc, quadsim.simulate(sc, controller=ctrl, plant="mujoco"), ctrl
+
+
+def test_chardonnay_targets_on_mujoco(chardonnay_run):
+    """Issue 6 targets: >= 84.0 % under the course rule, rest at (4, 0) within 5 cm, 5 cm/s, 0.05 rad."""
+    sc, traj, _ = chardonnay_run
+    assert traj.fine is not None and len(traj.fine) == 20 * sc.steps + 1  # every physics step
+    assert spill.kept_percent(traj) >= 84.0
+    err = terminal_errors(traj)
+    assert err["rn"] <= 0.05 and err["rd"] <= 0.05
+    assert err["speed"] <= 0.05 and err["angle"] <= 0.05
+    assert np.all((traj.controls >= 0) & (traj.controls <= 80)) and not traj.clipped.any()
+    assert sc.evaluate(traj)["passed"]
+    # leaking variant: at most 2 s x 1.5 %/s less
+    assert spill.kept_percent(traj) - 3.0 - 1e-9 <= spill.kept_percent(traj, leak=True) <= spill.kept_percent(traj)
