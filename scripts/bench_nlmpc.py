@@ -1,0 +1,80 @@
+"""Speed of the Chardonnay NLMPC: the first full-horizon solve and every later step.
+
+Runs the closed loop (``--plant model`` by default: the controller's own cost
+is measured, the plant's is not) ``--repeat`` times and prints, per scenario,
+the first solve's time and the median / p95 / max of the later steps' solve
+times, with SQP iterations and fallback counts.  Targets (issue 6): first
+solve <= 2 s, later steps <= 20 ms median.
+
+BLAS threads are pinned to one (``OMP_NUM_THREADS=1``) before numpy loads:
+on a 2-core machine shared with other jobs, multi-threaded BLAS on these
+100 x 300 products was measured 2-5x slower than one thread.
+
+    .venv/bin/python scripts/bench_nlmpc.py [--scenario chardonnay chardonnay_seated]
+        [--repeat 3] [--plant model] [--out runs/bench_nlmpc]
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+import quadsim  # noqa: E402
+from quadsim import spill  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def load() -> str:
+    try:
+        return " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "n/a"
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", nargs="+", default=["chardonnay", "chardonnay_seated"])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--plant", default="model", choices=["model", "mujoco"])
+    ap.add_argument("--steps", type=int, default=None, help="only the first STEPS control steps (smoke test)")
+    ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_nlmpc")
+    args = ap.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    print(f"load average before: {load()}  (2 cores; the machine may be shared)")
+    print(f"{'scenario':18s} {'run':>3s} {'first [s]':>9s} {'median [ms]':>11s} {'p95 [ms]':>9s} "
+          f"{'max [ms]':>9s} {'SQP it.':>7s} {'fallbacks':>9s} {'kept %':>7s}")
+    for name in args.scenario:
+        sc = quadsim.scenario(name)
+        for r in range(args.repeat):
+            dur = None if args.steps is None else args.steps * sc.params.dt
+            traj = quadsim.simulate(sc, plant=args.plant, duration=dur)
+            st = traj.solver["solve_time"]
+            later = st[1:] * 1e3
+            row = {"scenario": name, "run": r, "first_s": float(st[0]),
+                   "median_ms": float(np.median(later)) if len(later) else float("nan"),
+                   "p95_ms": float(np.percentile(later, 95)) if len(later) else float("nan"),
+                   "max_ms": float(np.max(later)) if len(later) else float("nan"),
+                   "iterations_first": float(traj.solver["iterations"][0]),
+                   "fallbacks": int(np.sum(traj.solver["status"] == 5)),
+                   "kept_percent": spill.kept_percent(traj), "load": load()}
+            rows.append(row)
+            print(f"{name:18s} {r:3d} {row['first_s']:9.2f} {row['median_ms']:11.1f} {row['p95_ms']:9.1f} "
+                  f"{row['max_ms']:9.1f} {row['iterations_first']:7.0f} {row['fallbacks']:9d} "
+                  f"{row['kept_percent']:7.2f}")
+    print(f"load average after: {load()}")
+    (args.out / "bench_nlmpc.json").write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
