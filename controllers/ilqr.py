@@ -370,7 +370,7 @@ class PlanTracker:
         self.K = np.asarray(K, float)
         self.u_min, self.u_max = u_min, u_max
         self.u_hold = self.us[-1] if u_hold is None else np.asarray(u_hold, float)
-        self.info = {"deviation": 0.0}
+        self.info = {"deviation": 0.0, "saturated": 0.0}
 
     def __call__(self, z, i):
         N = len(self.us)
@@ -381,5 +381,7 @@ class PlanTracker:
         else:
             dz = z - self.zs[N]
             u = self.u_hold + self.K[N - 1] @ dz
+        uc = np.clip(u, self.u_min, self.u_max)
         self.info["deviation"] = float(math.hypot(dz[0], dz[2]))
-        return np.clip(u, self.u_min, self.u_max)
+        self.info["saturated"] = float(np.count_nonzero(uc != u))
+        return uc

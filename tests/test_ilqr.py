@@ -199,4 +199,5 @@ def test_waypoint_targets_on_mujoco(mujoco_runs, name):
         assert e["position"] <= 0.05, e
         assert e["angle"] <= 0.05, e
     assert quadsim.scenario(name).evaluate(traj)["passed"]
-    assert traj.clipped.sum() == 0  # the plan and its feedback stay inside the thrust box
+    # the feedback never asked for more than the thrust box (the tracker clips, and counts it)
+    assert np.nansum(traj.solver["saturated"]) == 0

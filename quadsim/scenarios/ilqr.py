@@ -55,7 +55,7 @@ RUNNING_STATE_WEIGHT = (0.1, 0.01, 0.1, 0.01, 1.0, 0.01)
 CONTROL_WEIGHT = 0.1
 ROTATION_HALF_WIDTH = 0.6  # [s] the nominal attitude changes within 5 s +- this
 # TVLQR weights for executing the plan (state deviation [m, m/s, rad, rad/s], thrust [N]).
-TRACKING_Q = np.diag([1e3, 1e2, 1e3, 1e2, 1e3, 1e2])
+TRACKING_Q = np.diag([1e3, 3e2, 1e3, 3e2, 1e4, 1e3])
 TRACKING_R = np.diag([1.0, 1.0])
 
 TASKS = {
