@@ -107,7 +107,7 @@ def main(argv=None) -> None:
     ap.add_argument("--plant", default="mujoco", choices=["mujoco", "model"])
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "chardonnay")
     ap.add_argument("--no-record", action="store_true")
-    ap.add_argument("--quick", action="store_true", help="smoke test: few iterations, 0.2 s of flight")
+    ap.add_argument("--quick", action="store_true", help="smoke test: few iterations, 0.1 s of flight")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     from quadsim.recording_chardonnay import record_chardonnay
@@ -124,7 +124,7 @@ def main(argv=None) -> None:
         opts = {"first_iterations": 2, "iterations": 1} if args.quick else {}
         ctrl = controller_for(sc, **opts)
         traj = quadsim.simulate(sc, controller=ctrl, plant=args.plant, mismatch=mismatch,
-                                duration=0.2 if args.quick else None)
+                                duration=0.1 if args.quick else None)
         traj.save(args.out / f"{tag}.npz")
         plot(traj, args.out / f"{tag}.png")
         if not args.no_record:
