@@ -48,7 +48,7 @@ from quadsim.planar import jacobians as planar_jacobians
 from .riccati import NotPositiveDefinite, backward_pass
 
 __all__ = ["Status", "IterationRecord", "ILQRResult", "PlanarModel", "ilqr", "ilqr_continuation",
-           "tracking_gains",
+           "tracking_gains", "ReplanningTracker",
            "PlanTracker"]
 
 
@@ -385,3 +385,56 @@ class PlanTracker:
         self.info["deviation"] = float(math.hypot(dz[0], dz[2]))
         self.info["saturated"] = float(np.count_nonzero(uc != u))
         return uc
+
+
+class ReplanningTracker(PlanTracker):
+    """A :class:`PlanTracker` that re-plans the rest of the task when it is pushed off its plan.
+
+    When the position is more than ``threshold`` [m] (or theta more than
+    ``angle_threshold`` [rad]) off the current plan, and at least
+    ``min_interval`` steps after the last re-plan, it runs :func:`ilqr` on the
+    remaining steps ``i..N`` of ``cost`` from the measured state, warm-started
+    with the controls of the tracker's own closed-loop rollout of the old plan
+    from that state (``max_iter`` iterations at most), and
+    recomputes the TVLQR gains on the new remainder.  ``info`` reports
+    ``replans`` (the count so far) and ``replan_time`` [s] of the step.
+
+    Args:
+        model: the planning model (see :func:`ilqr`).
+        cost: the full task's :class:`quadsim.costs.QuadraticCost`.
+        zs, us, K: the initial plan and its gains (as :class:`PlanTracker`).
+        Q_track, R_track: TVLQR weights for the gains after a re-plan.
+    """
+
+    def __init__(self, model, cost, zs, us, K, Q_track, R_track, *, u_hold=None,
+                 threshold: float = 0.02, angle_threshold: float = 0.05, min_interval: int = 20,
+                 max_iter: int = 10, rtol: float = 1e-3):
+        super().__init__(zs, us, K, model.u_min, model.u_max, u_hold=u_hold)
+        self.zs, self.us, self.K = self.zs.copy(), self.us.copy(), self.K.copy()
+        self.model, self.cost = model, cost
+        self.Q_track, self.R_track = Q_track, R_track
+        self.threshold, self.angle_threshold = threshold, angle_threshold
+        self.min_interval, self.max_iter, self.rtol = min_interval, max_iter, rtol
+        self._last = -min_interval
+        self.info.update({"replans": 0.0, "replan_time": 0.0})
+
+    def __call__(self, z, i):
+        N = len(self.us)
+        self.info["replan_time"] = 0.0
+        if i < N - 1 and i - self._last >= self.min_interval:
+            dz = np.asarray(z, float) - self.zs[i]
+            if math.hypot(dz[0], dz[2]) > self.threshold or abs(dz[4]) > self.angle_threshold:
+                t0 = time.perf_counter()
+                # Warm start: what the tracker itself would do from here (the open-loop
+                # remainder of the old plan would diverge from a pushed state).
+                _, guess = self.model.policy_rollout(z, self.zs[i:], self.us[i:], self.K[i:],
+                                                     np.zeros_like(self.us[i:]), 0.0)
+                res = ilqr(self.model, self.cost.tail(i), z, guess, max_iter=self.max_iter,
+                           rtol=self.rtol)
+                self.zs[i:] = res.zs
+                self.us[i:] = res.us
+                self.K[i:] = tracking_gains(self.model, res.zs, res.us, self.Q_track, self.R_track)
+                self._last = i
+                self.info["replans"] += 1
+                self.info["replan_time"] = time.perf_counter() - t0
+        return super().__call__(z, i)

@@ -74,6 +74,12 @@ class QuadraticCost:
         return float(0.5 * (np.einsum("ni,nij,nj->", dz, self.Q, dz)
                             + np.einsum("ni,nij,nj->", du, self.R, du)))
 
+    def tail(self, n: int) -> "QuadraticCost":
+        """The cost of steps ``n..N`` alone (for re-planning from step ``n``)."""
+        if not 0 <= n < self.N:
+            raise ValueError(f"tail start must be in [0, {self.N}), got {n}")
+        return QuadraticCost(Q=self.Q[n:], z_ref=self.z_ref[n:], R=self.R[n:], u_ref=self.u_ref[n:])
+
     def quadratize(self, zs: np.ndarray, us: np.ndarray):
         """Exact expansion about ``(zs, us)``: ``(Q [N,nx,nx], q [N,nx], R, r, Q_N, q_N)``."""
         q = np.einsum("nij,nj->ni", self.Q, zs - self.z_ref)

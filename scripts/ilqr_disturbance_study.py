@@ -1,9 +1,12 @@
 """How far the iLQR plans' waypoints land under the course disturbance (issue 4), over many seeds.
 
-For each task and seed: the scenario's controller (the plan with TVLQR feedback,
-no re-planning) on MuJoCo with the course disturbance (uniform(-1, 1) kicks on
-vx, vy, omega after every second), and the position [m] / theta [rad] errors at
-t = 5 s and at T.  Prints per-seed rows and a summary (median, p90, max, share
+For each task, seed and executor -- ``tvlqr``: the scenario's controller (the
+plan with TVLQR feedback, no re-planning); ``replan``: the same tracker that
+re-plans the rest of the task with iLQR from the measured state when pushed
+more than 2 cm / 0.05 rad off its plan -- on MuJoCo with the course
+disturbance (uniform(-1, 1) kicks on vx, vy, omega after every second): the
+position [m] / theta [rad] errors at t = 5 s and at T.  (Re-planning is
+treated as instantaneous in simulated time; its wall time is reported.)  Prints per-seed rows and a summary (median, p90, max, share
 within the nominal 5 cm / 0.05 rad and within 10 cm / 0.1 rad), and writes
 ``disturbance_study.json`` and ``disturbance_study.png`` under ``--out``
 (default ``runs/ilqr_disturbance``).
@@ -22,24 +25,33 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run_task(name: str, seeds, plant: str = "mujoco") -> list[dict]:
+def run_task(name: str, seeds, plant: str = "mujoco", mode: str = "tvlqr") -> list[dict]:
     import quadsim
     from quadsim.metrics import waypoint_errors
+    from quadsim.scenarios.ilqr import replanning_controller
 
     sc = quadsim.scenario(name)
     rows = []
     for seed in seeds:
-        traj = quadsim.simulate(sc, plant=plant, disturbance=True, seed=seed)
+        ctrl = sc.controller() if mode == "tvlqr" else replanning_controller(name)
+        traj = quadsim.simulate(sc, controller=ctrl, plant=plant, disturbance=True, seed=seed)
         errs = waypoint_errors(traj)
-        row = {"seed": int(seed), "status": traj.status, "clipped": int(traj.clipped.sum())}
+        row = {"seed": int(seed), "status": traj.status,
+               "saturated": int(np.nansum(traj.solver.get("saturated", [0])))}
+        if mode == "replan":
+            rt = traj.solver["replan_time"]
+            row["replans"] = int(np.nanmax(traj.solver["replans"]))
+            row["replan_time_median_s"] = float(np.median(rt[rt > 0])) if np.any(rt > 0) else 0.0
         for e in errs:
             tag = f"t{e['time']:g}"
             row[f"{tag}_position"] = e["position"]
             row[f"{tag}_angle"] = e["angle"]
         rows.append(row)
-        print(f"{name} seed {seed:2d}: " + ", ".join(
+        print(f"{name} [{mode}] seed {seed:2d}: " + ", ".join(
             f"t={e['time']:g}s {100 * e['position']:.1f} cm / {e['angle']:.3f} rad" for e in errs)
-            + f"  (clipped {row['clipped']})", flush=True)
+            + f"  (saturated {row['saturated']}"
+            + (f", {row['replans']} re-plans, median {1e3 * row['replan_time_median_s']:.0f} ms"
+               if mode == "replan" else "") + ")", flush=True)
     return rows
 
 
@@ -57,6 +69,7 @@ def summarize(rows) -> dict:
 
 
 def plot(results, path):
+    results = {f"{n} [{m}]": rows for (n, m), rows in results.items()}
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -76,6 +89,8 @@ def plot(results, path):
     names = list(results)
     data = [[r[f"{t}_position"] * 100 for r in results[n]] for n in names for t in ("t5", "t10")]
     axes[1].boxplot(data, tick_labels=[f"{n[5:]}\n{t} s" for n in names for t in ("5", "10")])
+    axes[1].set_yscale("log")
+    axes[1].tick_params(axis="x", labelsize=6)
     axes[1].axhline(5, color="k", lw=0.7, ls="--")
     axes[1].set_ylabel("position error [cm]")
     axes[1].grid(alpha=0.3)
@@ -90,6 +105,7 @@ def main(argv=None):
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--tasks", nargs="*", default=["ilqr_flip", "ilqr_vertical"])
     ap.add_argument("--plant", default="mujoco", choices=["mujoco", "model"])
+    ap.add_argument("--modes", nargs="*", default=["tvlqr", "replan"], choices=["tvlqr", "replan"])
     ap.add_argument("--quick", action="store_true", help="2 seeds of ilqr_vertical (smoke test)")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "ilqr_disturbance")
     a = ap.parse_args(argv)
@@ -97,8 +113,8 @@ def main(argv=None):
         a.seeds, a.tasks = 2, ["ilqr_vertical"]
     a.out.mkdir(parents=True, exist_ok=True)
     seeds = range(a.first_seed, a.first_seed + a.seeds)
-    results = {name: run_task(name, seeds, a.plant) for name in a.tasks}
-    summary = {name: summarize(rows) for name, rows in results.items()}
+    results = {(name, mode): run_task(name, seeds, a.plant, mode) for name in a.tasks for mode in a.modes}
+    summary = {f"{name} [{mode}]": summarize(rows) for (name, mode), rows in results.items()}
     for name, s in summary.items():
         print(f"\n{name} over {a.seeds} seeds:")
         for key, v in s.items():
@@ -108,7 +124,8 @@ def main(argv=None):
                       f"max {scale * v['max']:.3g}; within 5 cm/0.05 rad {100 * v['within_nominal']:.0f} %, "
                       f"within 10 cm/0.1 rad {100 * v['within_10cm_0.1rad']:.0f} %")
         print(f"  runs with every waypoint within 5 cm / 0.05 rad: {100 * s['all_waypoints_within_nominal']:.0f} %")
-    (a.out / "disturbance_study.json").write_text(json.dumps({"rows": results, "summary": summary}, indent=1))
+    rows = {f"{name} [{mode}]": r for (name, mode), r in results.items()}
+    (a.out / "disturbance_study.json").write_text(json.dumps({"rows": rows, "summary": summary}, indent=1))
     plot(results, a.out / "disturbance_study.png")
     return summary
 

@@ -131,6 +131,17 @@ def tracking(name: str) -> np.ndarray:
     return tracking_gains(model, res.zs, res.us, TRACKING_Q, TRACKING_R)
 
 
+def replanning_controller(name: str, **options):
+    """The scenario's tracker that also re-plans when pushed off (:class:`controllers.ilqr.ReplanningTracker`)."""
+    from controllers.ilqr import ReplanningTracker
+
+    res = plan(name)
+    model, cost = problem(name)[:2]
+    p = model.params
+    return ReplanningTracker(model, cost, res.zs, res.us, tracking(name), TRACKING_Q, TRACKING_R,
+                             u_hold=np.full(2, p.hover_thrust), **options)
+
+
 def _make_controller(sc: Scenario):
     from controllers.ilqr import PlanTracker
 
