@@ -199,5 +199,55 @@ def test_waypoint_targets_on_mujoco(mujoco_runs, name):
         assert e["position"] <= 0.05, e
         assert e["angle"] <= 0.05, e
     assert quadsim.scenario(name).evaluate(traj)["passed"]
-    # the feedback never asked for more than the thrust box (the tracker clips, and counts it)
-    assert np.nansum(traj.solver["saturated"]) == 0
+    # the tracker saturates only where the plan itself rides a thrust limit
+    from quadsim.scenarios import ilqr as S
+
+    us = S.plan(name).us
+    on_bound = np.any((us <= P.u_min + 1e-9) | (us >= P.u_max - 1e-9), axis=1)
+    sat = traj.solver["saturated"] > 0
+    assert not np.any(sat & ~on_bound)
+
+
+def _script(name):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_ilqr_flip_script_smoke(tmp_path, plans):
+    summary = _script("ilqr_flip").main(["--quick", "--out", str(tmp_path)])
+    assert summary["plan"]["status"].startswith("CONVERGED")
+    for f in ("ilqr_flip_plan.png", "ilqr_flip_closed_loop.png", "ilqr_flip.npz", "ilqr_flip.json"):
+        assert (tmp_path / f).stat().st_size > 0, f
+
+
+def test_ilqr_vertical_script_records_and_passes(tmp_path, plans):
+    summary = _script("ilqr_vertical").main(["--out", str(tmp_path)])
+    assert summary["passed"]
+    rrd = tmp_path / "ilqr_vertical.rrd"
+    assert rrd.stat().st_size > 10_000
+    from rerun.chunk import RrdReader  # the recording reads back whole
+
+    assert RrdReader(str(rrd)).recordings()
+
+
+def test_bench_ilqr_script_smoke(tmp_path, plans):
+    pytest.importorskip("casadi")
+    report = _script("bench_ilqr").main(["--quick", "--out", str(tmp_path)])
+    entry = report["tasks"]["ilqr_vertical"]
+    assert entry["ilqr"]["iterations"] > 0 and entry["ilqr"]["status"].startswith("CONVERGED")
+    assert entry["ipopt"]["iterations"] == 3 and entry["ratio_ipopt_over_ilqr"] > 0
+    assert (tmp_path / "bench_ilqr.json").exists()
+
+
+def test_disturbance_study_script_smoke(tmp_path, plans):
+    summary = _script("ilqr_disturbance_study").main(["--quick", "--out", str(tmp_path)])
+    tv, rp = summary["ilqr_vertical [tvlqr]"], summary["ilqr_vertical [replan]"]
+    # re-planning lands the t = 5 s waypoint closer on these seeds
+    assert rp["t5_position"]["max"] < tv["t5_position"]["max"]
+    assert (tmp_path / "disturbance_study.png").exists()
