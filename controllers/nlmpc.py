@@ -40,10 +40,18 @@ which keeps the condensed sensitivities bounded; the thrust box becomes two
 linear stage rows ``0 <= u_ref_k + K_k (x_k - x_ref_k) + v_k <= 80``.  The
 optimisation problem is unchanged.
 
-**Shrinking horizon.**  With ``N < 4`` steps left, ``2N + 1`` free controls
-cannot meet eight terminal equalities in general: the terminal condition is
-then an exact L1 penalty (the SQP's soft rows).  After ``t = 2 s`` the
-controller holds the target with an LQR (the task is over).
+**Shrinking horizon.**  Each later step re-solves from the previous plan
+shifted by one step, with one SQP iteration (a real-time iteration with the
+filter line search).  Near the end (``N < 10`` steps) the eight terminal
+equalities compete with the thrust rows and few controls, and the linearized
+QP can become infeasible: the terminal condition is then an exact L1 penalty
+(the SQP's soft rows).  When a QP fails anyway, the shifted plan is flown
+through its TVLQR law.  After ``t = 2 s`` the controller holds the target with
+an LQR (the task is over).
+
+**First solve.**  From hover: the hover linearization cannot reach 4 m inside
+the thrust box (its QP is infeasible), so the first solve uses the soft
+terminal condition; 30 Gauss-Newton SQP iterations.
 
 Controllers never import MuJoCo: everything here is the analytic model.
 """
@@ -89,7 +97,8 @@ class NLMPCOptions:
         soft_terminal_below: horizons shorter than this use the soft terminal condition.
         terminal_penalty: L1 weight of the soft terminal condition.
         lqr_state_weight, lqr_control_weight: weights of the pre-stabilising TVLQR.
-        qp_eps_abs: ProxSuite's tolerance.
+        qp_eps_abs: ProxSuite's tolerance in the first solve.
+        step_qp_eps_abs: ProxSuite's tolerance at the later steps.
         backend: the SQP's QP form, ``"sparse"`` (stacked) or ``"condensed"``.
         proximal: weight [1/N^2] of a proximal term ``rho/2 |du|^2`` on the thrust step
             (Levenberg-Marquardt damping, passed through the SQP's Hessian hook): the
@@ -108,13 +117,14 @@ class NLMPCOptions:
     min_compression: float | None = None
     first_iterations: int = 30
     first_relinearize: int = 1
-    iterations: int = 2
+    iterations: int = 1
     first_soft_phases: int = 1
-    soft_terminal_below: int = 5
+    soft_terminal_below: int = 10
     terminal_penalty: float = 100.0
     lqr_state_weight: float = 1.0
     lqr_control_weight: float = 1.0
     qp_eps_abs: float = 1e-6
+    step_qp_eps_abs: float = 1e-4
     backend: str = "condensed"
     prestabilize: bool = True
     proximal: float = 0.0
@@ -308,7 +318,8 @@ class ChardonnayNLMPC:
 
         return StageConstraint.nonlinear(fun, jac, np.arange(N), name="rod compression")
 
-    def _solve(self, x0, xr, ur, sigma, max_iter, soft_terminal=False, proximal=None, radius=np.inf):
+    def _solve(self, x0, xr, ur, sigma, max_iter, soft_terminal=False, proximal=None, radius=np.inf,
+               eps=None):
         K = self._gains(xr, ur)
         s0 = self._past_tilt
         prox = self.options.proximal if proximal is None else proximal
@@ -320,8 +331,10 @@ class ChardonnayNLMPC:
         z[:, S] = s0 + np.concatenate([[0.0], np.cumsum(sigma)])
         v = np.zeros((N, NUA))
         v[:, ch.NU] = sigma
-        self.sqp.options = SQPOptions(max_iter=max_iter, qp_eps_abs=self.options.qp_eps_abs,
-                                      final_kkt=False, backend=self.options.backend)
+        eps = self.options.qp_eps_abs if eps is None else eps
+        self.sqp.options = SQPOptions(max_iter=max_iter, qp_eps_abs=eps, final_kkt=False,
+                                      backend=self.options.backend)
+        self.sqp.qp.eps_abs = eps
         res = self.sqp.solve(ocp, z, v)
         u = thrust(res.z[:-1], res.u, np.arange(N))
         return res, res.z[:, :ch.NX].copy(), np.clip(u, self.p.u_min, self.p.u_max), res.u[:, ch.NU].copy()
@@ -373,7 +386,8 @@ class ChardonnayNLMPC:
                 xr, ur, sig = self._x_ref[1:], self._u_ref[1:], self._sigma[1:]
             else:
                 xr, ur, sig = self._x_ref, self._u_ref, self._sigma
-            res, xs, us, sg = self._solve(z, xr, ur, sig, self.options.iterations)
+            res, xs, us, sg = self._solve(z, xr, ur, sig, self.options.iterations,
+                                          eps=self.options.step_qp_eps_abs)
             iters = res.iterations
             if res.status in (SQPStatus.QP_FAILED, SQPStatus.INFEASIBLE,
                               SQPStatus.LINE_SEARCH_FAILED) or not np.all(np.isfinite(us)):
@@ -383,12 +397,14 @@ class ChardonnayNLMPC:
                 self._x_ref, self._u_ref, self._sigma = xr, ur, sig
                 self.info = {"solve_time": time.perf_counter() - t0, "iterations": iters,
                              "status": STATUS_CODES["fallback"], "horizon": N,
+                             "sqp_status": STATUS_CODES[res.status.value],
                              "tilt_bound": float(self._past_tilt)}
                 return u0
             self._x_ref, self._u_ref, self._sigma = xs, us, sg
             self.plan, self.plan_controls = xs, us
         self.info = {"solve_time": time.perf_counter() - t0, "iterations": iters,
                      "status": STATUS_CODES[res.status.value], "horizon": N,
+                     "sqp_status": STATUS_CODES[res.status.value],
                      "tilt_bound": float(self._past_tilt + np.sum(self._sigma))}
         return self._u_ref[0].copy()
 

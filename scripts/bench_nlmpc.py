@@ -1,7 +1,8 @@
 """Speed of the Chardonnay NLMPC: the first full-horizon solve and every later step.
 
-Runs the closed loop (``--plant model`` by default: the controller's own cost
-is measured, the plant's is not) ``--repeat`` times and prints, per scenario,
+Runs the closed loop on MuJoCo (the controller's RK4 model matches it to
+1e-7; the analytic ``--plant model`` steps with Euler, a real mismatch at
+dt = 0.02 s) ``--repeat`` times and prints, per scenario,
 the first solve's time and the median / p95 / max of the later steps' solve
 times, with SQP iterations and fallback counts.  Targets (issue 6): first
 solve <= 2 s, later steps <= 20 ms median.
@@ -11,7 +12,7 @@ on a 2-core machine shared with other jobs, multi-threaded BLAS on these
 100 x 300 products was measured 2-5x slower than one thread.
 
     .venv/bin/python scripts/bench_nlmpc.py [--scenario chardonnay chardonnay_seated]
-        [--repeat 3] [--plant model] [--out runs/bench_nlmpc]
+        [--repeat 3] [--plant mujoco] [--out runs/bench_nlmpc]
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", nargs="+", default=["chardonnay", "chardonnay_seated"])
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--plant", default="model", choices=["model", "mujoco"])
+    ap.add_argument("--plant", default="mujoco", choices=["model", "mujoco"])
     ap.add_argument("--steps", type=int, default=None, help="only the first STEPS control steps (smoke test)")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_nlmpc")
     args = ap.parse_args(argv)
