@@ -45,7 +45,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["QPStatus", "QPResult", "DenseQP", "condense", "condensed_cost", "stage_rows"]
+__all__ = ["QPStatus", "QPResult", "DenseQP", "condense", "free_response", "condensed_cost",
+           "condensed_gradient", "stage_rows"]
 
 BIG = 1e20  # ProxSuite's stand-in for an infinite bound
 
@@ -132,10 +133,10 @@ class DenseQP:
         self._qp = None
         self._dims = None
 
-    def _make(self, n: int, n_eq: int, n_in: int):
+    def _make(self, n: int, n_eq: int, n_in: int, box: bool):
         from proxsuite import proxqp
 
-        qp = proxqp.dense.QP(n, n_eq, n_in, True)
+        qp = proxqp.dense.QP(n, n_eq, n_in, box)
         qp.settings.eps_abs = self.eps_abs
         qp.settings.eps_rel = self.eps_rel
         qp.settings.max_iter = self.max_iter
@@ -157,13 +158,19 @@ class DenseQP:
         ub = np.minimum(ub, BIG)
         if n_in == 0:
             C = np.zeros((0, n))
-        dims = (n, n_eq, n_in)
+        box = bool(np.any(lb > -BIG) or np.any(ub < BIG))
+        dims = (n, n_eq, n_in, box)
         if self._qp is None or dims != self._dims:
             self._qp = self._make(*dims)
             self._dims = dims
-            self._qp.init(H, g, A, b, C, l, u, lb, ub)
-        else:
+            if box:
+                self._qp.init(H, g, A, b, C, l, u, lb, ub)
+            else:
+                self._qp.init(H, g, A, b, C, l, u)
+        elif box:
             self._qp.update(H=H, g=g, A=A, b=b, C=C, l=l, u=u, l_box=lb, u_box=ub)
+        else:
+            self._qp.update(H=H, g=g, A=A, b=b, C=C, l=l, u=u)
         qp = self._qp
         # An explicit all-zero dual guess made ProxSuite stall or diverge on
         # small well-posed QPs (tests/test_qp.py); without a guess it starts
@@ -183,7 +190,8 @@ class DenseQP:
         zz = np.array(res.z)
         info = res.info
         return QPResult(
-            status=_status(info.status, x), x=x, y=np.array(res.y), z=zz[:n_in], z_box=zz[n_in:],
+            status=_status(info.status, x), x=x, y=np.array(res.y), z=zz[:n_in],
+            z_box=zz[n_in:] if box else np.zeros(n),
             iterations=int(info.iter), solve_time=time.perf_counter() - t0,
             primal_residual=float(info.pri_res), dual_residual=float(info.dua_res),
         )
@@ -212,10 +220,24 @@ def condense(A: np.ndarray, B: np.ndarray, c: np.ndarray, e0: np.ndarray):
     return Gam, w
 
 
-def condensed_cost(Gam, w, Q, gz, R, gu, S=None):
+def free_response(A: np.ndarray, c: np.ndarray, e0: np.ndarray) -> np.ndarray:
+    """``w_0 = e0, w_{k+1} = A_k w_k + c_k``: ``[N + 1, nx]``."""
+    w = np.empty((len(c) + 1, len(e0)))
+    w[0] = e0
+    for k in range(len(c)):
+        w[k + 1] = A[k] @ w[k] + c[k]
+    return w
+
+
+def condensed_cost(Gam, w, Q, gz, R, gu, S=None, A=None, B=None):
     """Hessian and gradient of the condensed cost in ``du``.
 
     The stage cost in deviations is ``1/2 [dz; du]' [[Q, S], [S', R]] [dz; du] + gz'dz + gu'du``.
+    With ``A``, ``B`` given the Hessian is built in ``O(N^2)`` by the backward
+    recursion ``M_N = Q_N, M_k = Q_k + A_k' M_{k+1} A_k`` and, for ``j <= i``,
+    ``H_ij = B_i' M_{i+1} Gam_{i+1}[:, j] (+ S_i' Gam_i[:, j] for j < i)`` (the
+    "O(N^2) condensing" of Frison and Jorgensen 2013); without them by the plain
+    product ``sum_k Gam_k' Q_k Gam_k``, ``O(N^3)``, kept as the reference.
 
     Args:
         Gam: ``[N + 1, nx, N nu]``; w: ``[N + 1, nx]``.
@@ -224,32 +246,57 @@ def condensed_cost(Gam, w, Q, gz, R, gu, S=None):
         R: ``[N, nu, nu]`` control Hessians, or ``[N, nu]`` diagonals.
         gu: ``[N, nu]`` control gradients.
         S: ``[N, nx, nu]`` cross Hessians or None.
+        A, B: ``[N, nx, nx]``, ``[N, nx, nu]`` (enable the O(N^2) Hessian).
 
     Returns:
         ``H [N nu, N nu]`` and ``g [N nu]``.
     """
     Np1, nx, n = Gam.shape
-    if Q.ndim == 2:
-        QG = Q[:, :, None] * Gam
-        Qw = Q * w
-    else:
-        QG = np.matmul(Q, Gam)
-        Qw = np.einsum("kij,kj->ki", Q, w)
-    Gflat = Gam.reshape(Np1 * nx, n)
-    H = Gflat.T @ QG.reshape(Np1 * nx, n)
-    g = Gflat.T @ (Qw + gz).reshape(-1) + gu.reshape(-1)
     N, nu = gu.shape
+    g = condensed_gradient(Gam, w, Q, gz, gu, S)
+    if A is None:
+        QG = Q[:, :, None] * Gam if Q.ndim == 2 else np.matmul(Q, Gam)
+        Gflat = Gam.reshape(Np1 * nx, n)
+        H = Gflat.T @ QG.reshape(Np1 * nx, n)
+        if S is not None:
+            # dz_k' S_k du_k with dz_k = Gam_k du + w_k: columns of block k get Gam_k' S_k
+            M = np.einsum("kin,kij->nkj", Gam[:N], S).reshape(n, N * nu)
+            H += M + M.T
+    else:
+        H = np.zeros((n, n))
+        Qf = np.einsum("ki,ij->kij", Q, np.eye(nx)) if Q.ndim == 2 else Q
+        M = Qf[N].copy()
+        for i in range(N - 1, -1, -1):
+            r0, r1 = i * nu, (i + 1) * nu
+            BM = B[i].T @ M                                   # [nu, nx]
+            H[r0:r1, :r1] = BM @ Gam[i + 1, :, :r1]
+            if S is not None and i:
+                H[r0:r1, :r0] += S[i].T @ Gam[i, :, :r0]
+            M = Qf[i] + A[i].T @ M @ A[i]
+        # the loop filled block rows up to the diagonal: mirror the strict lower part
+        low = np.tril(H, -1)
+        H = low + low.T + np.diag(np.diag(H))
+        if S is not None:
+            for i in range(N):
+                r0, r1 = i * nu, (i + 1) * nu
+                blk = H[r0:r1, r0:r1]
+                H[r0:r1, r0:r1] = 0.5 * (blk + blk.T)
     if R.ndim == 2:
         H[np.diag_indices(n)] += R.reshape(-1)
     else:
         for k in range(N):
             H[k * nu:(k + 1) * nu, k * nu:(k + 1) * nu] += R[k]
-    if S is not None:
-        # dz_k' S_k du_k with dz_k = Gam_k du + w_k: columns of block k get Gam_k' S_k
-        M = np.einsum("kin,kij->nkj", Gam[:N], S).reshape(n, N * nu)
-        H += M + M.T
-        g += np.einsum("kij,ki->kj", S, w[:N]).reshape(-1)
     return H, g
+
+
+def condensed_gradient(Gam, w, Q, gz, gu, S=None):
+    """The gradient part of :func:`condensed_cost` alone (for a new free response ``w``)."""
+    Np1, nx, n = Gam.shape
+    Qw = Q * w if Q.ndim == 2 else np.einsum("kij,kj->ki", Q, w)
+    g = Gam.reshape(Np1 * nx, n).T @ (Qw + gz).reshape(-1) + gu.reshape(-1)
+    if S is not None:
+        g += np.einsum("kij,ki->kj", S, w[:len(gu)]).reshape(-1)
+    return g
 
 
 def stage_rows(Gam, stages, Gz, Gu=None):
@@ -276,3 +323,137 @@ def stage_rows(Gam, stages, Gz, Gu=None):
         cols = stages[inside][:, None] * nu + np.arange(nu)
         C[rows[:, None], cols] += Gu[inside]
     return C
+
+
+class SparseQP:
+    """A ProxSuite sparse QP ``min 1/2 x'Hx + g'x, Ax = b, l <= Cx <= u`` (scipy CSC matrices).
+
+    Same conventions and statuses as :class:`DenseQP`; the object is rebuilt
+    when a dimension or the sparsity pattern's size changes.
+    """
+
+    def __init__(self, *, eps_abs: float = 1e-9, eps_rel: float = 0.0, max_iter: int = 1000):
+        self.eps_abs = eps_abs
+        self.eps_rel = eps_rel
+        self.max_iter = max_iter
+        self._qp = None
+        self._key = None
+
+    def solve(self, H, g, A, b, C, l, u) -> QPResult:
+        from proxsuite import proxqp
+
+        t0 = time.perf_counter()
+        n = len(g)
+        l = np.maximum(l, -BIG)
+        u = np.minimum(u, BIG)
+        key = (n, A.shape[0], C.shape[0], H.nnz, A.nnz, C.nnz)
+        if self._qp is None or key != self._key:
+            qp = proxqp.sparse.QP(n, A.shape[0], C.shape[0])
+            qp.settings.eps_abs = self.eps_abs
+            qp.settings.eps_rel = self.eps_rel
+            qp.settings.max_iter = self.max_iter
+            qp.settings.verbose = False
+            qp.settings.initial_guess = _guess("NO_INITIAL_GUESS")
+            qp.init(H, g, A, b, C, l, u)
+            self._qp, self._key = qp, key
+        else:
+            self._qp.update(H, g, A, b, C, l, u)
+        qp = self._qp
+        qp.solve()
+        res = qp.results
+        x = np.array(res.x)
+        info = res.info
+        return QPResult(
+            status=_status(info.status, x), x=x, y=np.array(res.y), z=np.array(res.z), z_box=np.zeros(0),
+            iterations=int(info.iter), solve_time=time.perf_counter() - t0,
+            primal_residual=float(info.pri_res), dual_residual=float(info.dua_res),
+        )
+
+
+def stacked_indices(N: int, nx: int, nu: int):
+    """Positions of ``dz_k`` ``[N + 1, nx]`` and ``du_k`` ``[N, nu]`` in ``y = [dz_0, du_0, dz_1, ...]``."""
+    w = nx + nu
+    iz = np.arange(N + 1)[:, None] * w + np.arange(nx)
+    iu = np.arange(N)[:, None] * w + nx + np.arange(nu)
+    return iz, iu
+
+
+def stacked_matrices(A, B, Q, R, S, stages, Gz, Gu, soft_sign, soft_eps):
+    """Sparse matrices of the stacked (multiple-shooting) QP, the alternative to condensing.
+
+    Variables ``y = [dz_0, du_0, ..., dz_N, s]``; see the module docstring for
+    the problem.  Rows of ``Aeq``: ``dz_0`` (nx), the dynamics
+    ``dz_{k+1} - A_k dz_k - B_k du_k`` (N nx), then the equality constraint rows
+    selected by the caller; rows of ``Cin``: the inequality rows (with their
+    slack columns, ``soft_sign`` +-1 or 0), then ``du`` and ``s`` identities.
+
+    Args:
+        A: ``[N, nx, nx]``; B: ``[N, nx, nu]``; Q: ``[N + 1, nx, nx]``; R: ``[N, nu, nu]``;
+        S: ``[N, nx, nu]`` or None.
+        stages, Gz, Gu: the constraint rows (``[m]``, ``[m, nx]``, ``[m, nu]``).
+        soft_sign: ``[m]`` slack coefficient of each row (0 for a hard row); the
+            slacks are numbered in row order.
+
+    Returns ``(H, rows_z, rows_u, n)``: the Hessian (CSC), and per-row column
+    index / value arrays used by :func:`stacked_rows`.
+    """
+    import scipy.sparse as sp
+
+    N, nx, nu = B.shape
+    iz, iu = stacked_indices(N, nx, nu)
+    ns = int(np.count_nonzero(soft_sign))
+    n = (N + 1) * nx + N * nu + ns
+    # Hessian blocks
+    r_ = [np.repeat(iz[:, :, None], nx, 2).reshape(-1), np.repeat(iu[:, :, None], nu, 2).reshape(-1)]
+    c_ = [np.repeat(iz[:, None, :], nx, 1).reshape(-1), np.repeat(iu[:, None, :], nu, 1).reshape(-1)]
+    v_ = [np.asarray(Q).reshape(-1), np.asarray(R).reshape(-1)]
+    if S is not None:
+        rz = np.repeat(iz[:N, :, None], nu, 2).reshape(-1)
+        cu = np.repeat(iu[:, None, :], nx, 1).reshape(-1)
+        r_ += [rz, cu]
+        c_ += [cu, rz]
+        v_ += [np.asarray(S).reshape(-1), np.asarray(S).reshape(-1)]
+    if ns:
+        js = (N + 1) * nx + N * nu + np.arange(ns)
+        r_.append(js)
+        c_.append(js)
+        v_.append(np.full(ns, soft_eps))
+    H = sp.csc_matrix((np.concatenate(v_), (np.concatenate(r_), np.concatenate(c_))), shape=(n, n))
+    # dynamics equality rows
+    rows = [np.arange(nx), ]
+    cols = [iz[0]]
+    vals = [np.ones(nx)]
+    k = np.arange(N)
+    base = nx + k[:, None] * nx + np.arange(nx)              # [N, nx] row numbers
+    rows.append(base.reshape(-1))
+    cols.append(iz[1:].reshape(-1))
+    vals.append(np.ones(N * nx))
+    rows.append(np.repeat(base[:, :, None], nx, 2).reshape(-1))
+    cols.append(np.repeat(iz[:N, None, :], nx, 1).reshape(-1))
+    vals.append(-np.asarray(A).reshape(-1))
+    rows.append(np.repeat(base[:, :, None], nu, 2).reshape(-1))
+    cols.append(np.repeat(iu[:, None, :], nx, 1).reshape(-1))
+    vals.append(-np.asarray(B).reshape(-1))
+    dyn = (np.concatenate(rows), np.concatenate(cols), np.concatenate(vals))
+    # constraint rows in y
+    stages = np.asarray(stages, int)
+    m = len(stages)
+    rz = np.repeat(np.arange(m), nx)
+    cz = iz[stages].reshape(-1)
+    inside = stages < N
+    mu_rows = np.nonzero(inside)[0]
+    ru = np.repeat(mu_rows, nu)
+    cu = iu[stages[inside]].reshape(-1)
+    slack_col = np.full(m, -1)
+    soft = np.nonzero(soft_sign)[0]
+    slack_col[soft] = (N + 1) * nx + N * nu + np.arange(ns)
+    crow = (np.concatenate([rz, ru, soft]), np.concatenate([cz, cu, slack_col[soft]]),
+            np.concatenate([np.asarray(Gz).reshape(-1), np.asarray(Gu)[inside].reshape(-1),
+                            np.asarray(soft_sign, float)[soft]]))
+    return H, dyn, crow, n
+
+
+def csc(rows, cols, vals, shape):
+    import scipy.sparse as sp
+
+    return sp.csc_matrix((vals, (rows, cols)), shape=shape)

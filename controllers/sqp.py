@@ -69,7 +69,7 @@ from typing import Callable
 
 import numpy as np
 
-from .qp import DenseQP, QPStatus, condense, condensed_cost, stage_rows
+from .qp import DenseQP, QPStatus, condense, condensed_cost, condensed_gradient, free_response, stage_rows
 
 __all__ = [
     "SQPStatus", "QuadraticCost", "StageConstraint", "OCP", "SQPOptions", "KKTResiduals",
@@ -276,11 +276,21 @@ class SQPOptions:
         line_search: filter line search (else full steps).
         final_kkt: evaluate the KKT residuals after the last step (costs one more
             linearization; the RTI MPC turns it off).
+        check_kkt: evaluate the KKT residuals at all (off: iterate ``max_iter`` times,
+            the real-time iteration's choice; the status is then at best ``MAX_ITER``).
         qp_eps_abs: ProxSuite's absolute tolerance.
         qp_max_iter: ProxSuite's iteration cap.
         soft_quadratic: ``eps`` of the ``eps/2 s^2`` regularization of the slacks.
         hessian_min_eig: smallest eigenvalue kept when an exact Hessian is convexified.
         warm_start_duals: pass multiplier guesses to ProxSuite (off: see controllers/qp.py).
+        backend: ``"condensed"`` (ProxSuite dense on the condensed QP), ``"sparse"``
+            (ProxSuite sparse on the stacked QP) or ``"auto"``: condensed while
+            ``N nu <= condense_max`` (measured in docs/sqp_mpc.md: condensing wins
+            for short horizons, and becomes slow and ill-conditioned for long ones).
+        second_order_correction: try one second-order correction when the full step is
+            rejected (avoids the Maratos effect near the solution).
+        watchdog: when a full step is rejected near feasibility, take it tentatively and
+            keep it only if the next full step improves on the point before it.
         gamma_theta, gamma_phi, delta, s_theta, s_phi, eta, backtrack, min_step:
             filter line-search constants (Waechter and Biegler 2005, section 2).
     """
@@ -291,11 +301,16 @@ class SQPOptions:
     tol_complementarity: float = 1e-8
     line_search: bool = True
     final_kkt: bool = True
+    check_kkt: bool = True
     qp_eps_abs: float = 1e-9
     qp_max_iter: int = 1000
     soft_quadratic: float = 1e-6
     hessian_min_eig: float = 1e-8
     warm_start_duals: bool = False
+    backend: str = "condensed"
+    condense_max: int = 10 ** 9
+    second_order_correction: bool = True
+    watchdog: bool = True
     gamma_theta: float = 1e-5
     gamma_phi: float = 1e-5
     delta: float = 1.0
@@ -439,10 +454,33 @@ class SQP:
         o = self.options
         self.qp = DenseQP(eps_abs=o.qp_eps_abs, max_iter=o.qp_max_iter, warm_start_duals=o.warm_start_duals)
         self._layout_cache = {}
+        self._sparse = None
 
     # ---- constraint rows -------------------------------------------------------------
     def _layout(self, ocp: OCP):
-        """Static row structure of ``ocp``: stages, bounds, soft weights, keys."""
+        """Row structure of ``ocp`` (cached on its structure; state-bound values refreshed)."""
+        fin = np.isfinite(ocp.z_lo[1:]) | np.isfinite(ocp.z_hi[1:])
+        key = (ocp.N, ocp.nx, ocp.nu, tuple(id(c) for c in ocp.constraints), fin.tobytes(),
+               (ocp.z_lo[1:] == ocp.z_hi[1:]).tobytes())
+        lay = self._layout_cache.get(key)
+        if lay is None:
+            if len(self._layout_cache) > 64:
+                self._layout_cache.clear()
+            lay = self._layout_uncached(ocp)
+            lay["_hold"] = ocp.constraints          # keeps the ids in the key alive
+            self._layout_cache[key] = lay
+        else:
+            n_sb = lay["n_sb"]
+            if n_sb:
+                lay = dict(lay)
+                lo = lay["lo"].copy()
+                hi = lay["hi"].copy()
+                lo[:n_sb] = ocp.z_lo[lay["sb_k"], lay["sb_i"]]
+                hi[:n_sb] = ocp.z_hi[lay["sb_k"], lay["sb_i"]]
+                lay["lo"], lay["hi"] = lo, hi
+        return lay
+
+    def _layout_uncached(self, ocp: OCP):
         N, nx, nu = ocp.N, ocp.nx, ocp.nu
         stage_list, lo_list, hi_list, rho_list, keys = [], [], [], [], []
         zl, zh = ocp.z_lo[1:], ocp.z_hi[1:]
@@ -545,7 +583,6 @@ class SQP:
                 z[k + 1] = ocp.dynamics(z[k:k + 1], u[k:k + 1], np.array([k]))[0]
         else:
             z = np.array(z_init, dtype=float).reshape(N + 1, nx)
-        key = id(ocp.constraints), N, id(ocp.z_lo), id(ocp.z_hi)
         lay = self._layout(ocp)
         m = len(lay["stages"])
         if duals is None or len(duals[0]) != m:
@@ -554,12 +591,13 @@ class SQP:
         else:
             mu_rows = np.asarray(duals[0], float).copy()
             mu_box = np.asarray(duals[1], float).reshape(N, nu).copy()
-        del key
         pt = self._point(ocp, lay, z, u)
         filt: list[tuple[float, float]] = []
         theta_max = 1e4 * max(1.0, pt.theta)
         theta_min = 1e-4 * max(1.0, pt.theta)
         log = []
+        watch = None            # watchdog reference while a tentative full step is being tried
+        watched_out = False
         status = SQPStatus.MAX_ITER
         kkt = None
         qp_time = 0.0
@@ -569,19 +607,23 @@ class SQP:
                 kkt = None
                 break
             qpd = self._build_qp(ocp, lay, pt, mu_rows)
-            kkt = self._kkt(ocp, lay, pt, qpd, mu_rows, mu_box)
-            entry = dict(iteration=it, cost=pt.cost + pt.penalty, infeasibility=pt.theta,
-                         stationarity=kkt.stationarity, feasibility=kkt.feasibility,
-                         complementarity=kkt.complementarity)
-            if kkt.converged:
+            if o.check_kkt:
+                kkt = self._kkt(ocp, lay, pt, qpd, mu_rows, mu_box)
+                entry = dict(iteration=it, cost=pt.cost + pt.penalty, infeasibility=pt.theta,
+                             stationarity=kkt.stationarity, feasibility=kkt.feasibility,
+                             complementarity=kkt.complementarity)
+            else:
+                kkt = None
+                entry = dict(iteration=it, cost=pt.cost + pt.penalty, infeasibility=pt.theta,
+                             stationarity=np.nan, feasibility=np.nan, complementarity=np.nan)
+            if kkt is not None and kkt.converged:
                 status = SQPStatus.CONVERGED
                 log.append(IterationLog(**entry, step=0.0, qp_iterations=0, qp_status="", qp_time=0.0))
                 break
             if it == o.max_iter:
                 log.append(IterationLog(**entry, step=0.0, qp_iterations=0, qp_status="", qp_time=0.0))
                 break
-            qr = self.qp.solve(qpd["H"], qpd["g"], qpd["C"], qpd["l"], qpd["u"], qpd["lb"], qpd["ub"],
-                               A=qpd["A"], b=qpd["b"])
+            qr = self._solve_qp(qpd)
             qp_time += qr.solve_time
             n_qp += 1
             if not qr.ok:
@@ -589,13 +631,47 @@ class SQP:
                 log.append(IterationLog(**entry, step=0.0, qp_iterations=qr.iterations,
                                         qp_status=qr.status.value, qp_time=qr.solve_time))
                 break
-            nuN = N * nu
-            du = qr.x[:nuN].reshape(N, nu)
-            dz = (qpd["Gam"].reshape(-1, nuN) @ qr.x[:nuN]).reshape(N + 1, nx) + qpd["w"]
+            dz, du = self._step(qpd, qr)
             new_rows, new_box = self._qp_duals(lay, qpd, qr)
             alpha = 1.0
-            if o.line_search:
-                alpha, pt_new = self._filter_search(ocp, lay, pt, dz, du, qpd, qr, filt, theta_max, theta_min)
+            if o.line_search and watch is not None:
+                # watchdog phase: the full step must improve on the reference point
+                trial = self._point(ocp, lay, pt.z + dz, pt.u + du)
+                ref = watch["pt"]
+                if self._acceptable_to(trial, ref.theta, ref.cost + ref.penalty, filt):
+                    pt_new = trial
+                    watch = None
+                else:
+                    # give up the tentative steps: back to the reference point, backtrack there
+                    pt, mu_rows, mu_box = watch["pt"], watch["mu_rows"], watch["mu_box"]
+                    dz, du, qpd, qr = watch["dz"], watch["du"], watch["qpd"], watch["qr"]
+                    new_rows, new_box = self._qp_duals(lay, qpd, qr)
+                    filt[:] = watch["filt"]
+                    watch = None
+                    alpha, pt_new, qr_used = self._filter_search(ocp, lay, pt, dz, du, qpd, qr, filt,
+                                                                 theta_max, theta_min)
+                    if qr_used is not qr:
+                        new_rows, new_box = self._qp_duals(lay, qpd, qr_used)
+                    watched_out = True
+            elif o.line_search:
+                filt_before = list(filt)
+                alpha, pt_new, qr_used = self._filter_search(ocp, lay, pt, dz, du, qpd, qr, filt,
+                                                             theta_max, theta_min)
+                if qr_used is not qr:
+                    new_rows, new_box = self._qp_duals(lay, qpd, qr_used)
+                    n_qp += 1
+                    qp_time += qr_used.solve_time
+                if alpha < 1.0 and o.watchdog and not watched_out and pt.theta <= theta_min:
+                    # Maratos effect near a solution: take the full step tentatively (the
+                    # watchdog of Chamberlain et al. 1982, as in Waechter and Biegler 2006)
+                    trial = self._point(ocp, lay, pt.z + dz, pt.u + du)
+                    if np.isfinite(trial.theta) and np.isfinite(trial.cost) and trial.theta <= theta_max:
+                        watch = {"pt": pt, "mu_rows": mu_rows, "mu_box": mu_box, "dz": dz, "du": du,
+                                 "qpd": qpd, "qr": qr, "filt": filt_before}
+                        filt[:] = filt_before
+                        new_rows, new_box = self._qp_duals(lay, qpd, qr)
+                        alpha, pt_new = 1.0, trial
+                watched_out = False
             else:
                 pt_new = self._point(ocp, lay, pt.z + dz, pt.u + du)
             log.append(IterationLog(**entry, step=alpha, qp_iterations=qr.iterations,
@@ -617,7 +693,6 @@ class SQP:
         A, B = ocp.jacobians(pt.z[:-1], pt.u, k)
         A = np.asarray(A)
         B = np.asarray(B)
-        Gam, w = condense(A, B, pt.defects, pt.e0)
         gz, gu = ocp.cost.gradients(pt.z, pt.u)
         v, Gz, Gu = self._rows(ocp, lay, pt.z, pt.u, jac=True)
         st = lay["stages"]
@@ -653,59 +728,202 @@ class SQP:
             inside = c.stages < N
             np.add.at(S, c.stages[inside], np.asarray(hzu)[inside])
             np.add.at(R, c.stages[inside], np.asarray(huu)[inside])
-        H, g = condensed_cost(Gam, w, Q, gz, R, gu, S)
+        if self._backend(ocp) == "sparse":
+            return self._build_sparse(ocp, lay, pt, A, B, Q, R, S, exact, gz, gu, v, Gz, Gu)
+        Gam, w = condense(A, B, pt.defects, pt.e0)
+        H, g = condensed_cost(Gam, w, Q, gz, R, gu, S, A=A, B=B)
         if exact:
             H = _convexify(H, self.options.hessian_min_eig)
         Crow = stage_rows(Gam, st, Gz, Gu)                        # [m, N nu]
-        lin0 = v + np.einsum("mi,mi->m", Gz, w[st])               # row value at du = 0
-        lo_r, hi_r = lay["lo"], lay["hi"]
         eq, hard = lay["eq"], lay["ineq"]
         su, sl = lay["soft_up"], lay["soft_lo"]
         ns = len(su) + len(sl)
         nd = N * nu
         n = nd + ns
         nh = len(hard)
-        m_qp = nh + ns
-        C = np.zeros((m_qp, n))
-        l = np.full(m_qp, -np.inf)
-        uu = np.full(m_qp, np.inf)
+        C = np.zeros((nh + ns, n))
         C[:nh, :nd] = Crow[hard]
-        l[:nh] = lo_r[hard] - lin0[hard]
-        uu[:nh] = hi_r[hard] - lin0[hard]
         # soft upper rows: C du - s <= hi - lin0; soft lower rows: C du + s >= lo - lin0
-        r0 = nh
-        for idx, sign in ((su, -1.0), (sl, 1.0)):
-            cnt = len(idx)
-            if not cnt:
-                continue
-            C[r0:r0 + cnt, :nd] = Crow[idx]
-            C[r0 + np.arange(cnt), nd + (r0 - nh) + np.arange(cnt)] = sign
-            if sign < 0:
-                uu[r0:r0 + cnt] = hi_r[idx] - lin0[idx]
-            else:
-                l[r0:r0 + cnt] = lo_r[idx] - lin0[idx]
-            r0 += cnt
-        Aeq = beq = None
+        C[nh:nh + len(su), :nd] = Crow[su]
+        C[nh + len(su):, :nd] = Crow[sl]
+        C[nh + np.arange(ns), nd + np.arange(ns)] = np.concatenate([-np.ones(len(su)), np.ones(len(sl))])
+        Aeq = None
         if len(eq):
             Aeq = np.zeros((len(eq), n))
             Aeq[:, :nd] = Crow[eq]
-            beq = lo_r[eq] - lin0[eq]
         rho_s = np.concatenate([lay["rho"][su], lay["rho"][sl]])
         if ns:
             Hf = np.zeros((n, n))
             Hf[:nd, :nd] = H
             Hf[nd + np.arange(ns), nd + np.arange(ns)] = self.options.soft_quadratic
-            gf = np.concatenate([g, rho_s])
         else:
-            Hf, gf = H, g
+            Hf = H
         lb = np.concatenate([(ocp.u_lo - pt.u).reshape(-1), np.zeros(ns)])
         ub = np.concatenate([(ocp.u_hi - pt.u).reshape(-1), np.full(ns, np.inf)])
+        hi_r, lo_r = lay["hi"], lay["lo"]
         # current slack values of the soft rows, for the line search's model decrease
         s_cur = np.concatenate([np.maximum(pt.rows[su] - hi_r[su], 0.0),
                                 np.maximum(lo_r[sl] - pt.rows[sl], 0.0)])
-        return {"H": Hf, "g": gf, "C": C, "l": l, "u": uu, "lb": lb, "ub": ub, "A": Aeq, "b": beq,
-                "Gam": Gam, "w": w, "Crow": Crow, "gz": gz, "gu": gu, "ns": ns, "rho_s": rho_s,
-                "s_cur": s_cur}
+        qpd = {"backend": "condensed", "H": Hf, "C": C, "lb": lb, "ub": ub, "A": Aeq, "Gam": Gam, "w": w,
+               "Crow": Crow,
+               "gz": gz, "gu": gu, "ns": ns, "rho_s": rho_s, "s_cur": s_cur, "Ak": A, "Bk": B,
+               "Q": Q, "S": S, "Gz": Gz, "Gu": Gu}
+        lin0 = v + np.einsum("mi,mi->m", Gz, w[st])               # row value at du = 0
+        qpd.update(self._qp_vectors(lay, qpd, g, lin0))
+        return qpd
+
+    def _backend(self, ocp) -> str:
+        b = self.options.backend
+        if b == "auto":
+            return "condensed" if ocp.N * ocp.nu <= self.options.condense_max else "sparse"
+        return b
+
+    def _build_sparse(self, ocp, lay, pt, A, B, Q, R, S, exact, gz, gu, v, Gz, Gu):
+        """The stacked multiple-shooting QP for ProxSuite's sparse backend."""
+        from .qp import csc, stacked_matrices
+
+        N, nx, nu = ocp.N, ocp.nx, ocp.nu
+        Qf = np.einsum("ki,ij->kij", Q, np.eye(nx)) if Q.ndim == 2 else Q
+        Rf = np.einsum("ki,ij->kij", R, np.eye(nu)) if R.ndim == 2 else R
+        if exact:
+            Qf, Rf, S = _convexify_stages(Qf, Rf, S, self.options.hessian_min_eig)
+        st = lay["stages"]
+        eq, hard = lay["eq"], lay["ineq"]
+        su, sl = lay["soft_up"], lay["soft_lo"]
+        order = np.concatenate([hard, su, sl, eq]).astype(int)
+        sign = np.concatenate([np.zeros(len(hard)), -np.ones(len(su)), np.ones(len(sl)), np.zeros(len(eq))])
+        H, dyn, crow, n = stacked_matrices(A, B, Qf, Rf, S, st[order], Gz[order], Gu[order], sign,
+                                           self.options.soft_quadratic)
+        ns = len(su) + len(sl)
+        nh = len(hard)
+        nin = nh + ns
+        ny = (N + 1) * nx + N * nu
+        r, c, val = crow
+        is_eq = r >= nin
+        ne_dyn = (N + 1) * nx
+        Aeq = csc(np.concatenate([dyn[0], r[is_eq] - nin + ne_dyn]), np.concatenate([dyn[1], c[is_eq]]),
+                  np.concatenate([dyn[2], val[is_eq]]), (ne_dyn + len(eq), n))
+        from .qp import stacked_indices
+
+        iz, iu = stacked_indices(N, nx, nu)
+        nb = N * nu
+        rb = nin + np.arange(nb + ns)
+        cb = np.concatenate([iu.reshape(-1), ny + np.arange(ns)])
+        Cin = csc(np.concatenate([r[~is_eq], rb]), np.concatenate([c[~is_eq], cb]),
+                  np.concatenate([val[~is_eq], np.ones(nb + ns)]), (nin + nb + ns, n))
+        rho_s = np.concatenate([lay["rho"][su], lay["rho"][sl]])
+        g = np.zeros(n)
+        g[iz.reshape(-1)] = gz.reshape(-1)
+        g[iu.reshape(-1)] = gu.reshape(-1)
+        g[ny:] = rho_s
+        hi_r, lo_r = lay["hi"], lay["lo"]
+        s_cur = np.concatenate([np.maximum(pt.rows[su] - hi_r[su], 0.0),
+                                np.maximum(lo_r[sl] - pt.rows[sl], 0.0)])
+        qpd = {"backend": "sparse", "H": H, "A": Aeq, "C": Cin, "g": g, "iz": iz, "iu": iu, "ny": ny,
+               "gz": gz, "gu": gu, "ns": ns, "nin": nin, "rho_s": rho_s, "s_cur": s_cur, "Ak": A, "Bk": B,
+               "Gz": Gz, "Gu": Gu, "u_lo": ocp.u_lo - pt.u, "u_hi": ocp.u_hi - pt.u}
+        qpd.update(self._sparse_vectors(lay, qpd, pt.defects, pt.e0, v))
+        return qpd
+
+    def _sparse_vectors(self, lay, qpd, c, e0, v):
+        eq, hard = lay["eq"], lay["ineq"]
+        su, sl = lay["soft_up"], lay["soft_lo"]
+        lo_r, hi_r = lay["lo"], lay["hi"]
+        nh = len(hard)
+        ns = qpd["ns"]
+        nb = qpd["u_lo"].size
+        l = np.full(qpd["nin"] + nb + ns, -np.inf)
+        uu = np.full(qpd["nin"] + nb + ns, np.inf)
+        l[:nh] = lo_r[hard] - v[hard]
+        uu[:nh] = hi_r[hard] - v[hard]
+        uu[nh:nh + len(su)] = hi_r[su] - v[su]
+        l[nh + len(su):nh + ns] = lo_r[sl] - v[sl]
+        l[nh + ns:nh + ns + nb] = qpd["u_lo"].reshape(-1)
+        uu[nh + ns:nh + ns + nb] = qpd["u_hi"].reshape(-1)
+        l[nh + ns + nb:] = 0.0
+        b = np.concatenate([e0, c.reshape(-1), lo_r[eq] - v[eq]])
+        return {"l": l, "u": uu, "b": b}
+
+    def _solve_qp(self, qpd, vec=None):
+        vec = qpd if vec is None else vec
+        if qpd["backend"] == "sparse":
+            if self._sparse is None:
+                from .qp import SparseQP
+
+                o = self.options
+                self._sparse = SparseQP(eps_abs=o.qp_eps_abs, max_iter=o.qp_max_iter)
+            return self._sparse.solve(qpd["H"], qpd["g"], qpd["A"], vec["b"], qpd["C"], vec["l"], vec["u"])
+        return self.qp.solve(qpd["H"], vec["g"], qpd["C"], vec["l"], vec["u"], qpd["lb"], qpd["ub"],
+                             A=qpd["A"], b=vec["b"])
+
+    def _step(self, qpd, qr, w=None):
+        """``(dz [N + 1, nx], du [N, nu])`` of a QP answer."""
+        if qpd["backend"] == "sparse":
+            return qr.x[qpd["iz"]], qr.x[qpd["iu"]]
+        N, nu = qpd["gu"].shape
+        nd = N * nu
+        w = qpd["w"] if w is None else w
+        dz = (qpd["Gam"].reshape(-1, nd) @ qr.x[:nd]).reshape(w.shape) + w
+        return dz, qr.x[:nd].reshape(N, nu)
+
+    def _slacks(self, qpd, qr):
+        if qpd["backend"] == "sparse":
+            return qr.x[qpd["ny"]:]
+        N, nu = qpd["gu"].shape
+        return qr.x[N * nu:]
+
+    def _qp_vectors(self, lay, qpd, g, lin0):
+        """Gradient and bound vectors of the QP for the row values ``lin0`` at ``du = 0``."""
+        eq, hard = lay["eq"], lay["ineq"]
+        su, sl = lay["soft_up"], lay["soft_lo"]
+        lo_r, hi_r = lay["lo"], lay["hi"]
+        nh = len(hard)
+        m_qp = nh + len(su) + len(sl)
+        l = np.full(m_qp, -np.inf)
+        uu = np.full(m_qp, np.inf)
+        l[:nh] = lo_r[hard] - lin0[hard]
+        uu[:nh] = hi_r[hard] - lin0[hard]
+        uu[nh:nh + len(su)] = hi_r[su] - lin0[su]
+        l[nh + len(su):] = lo_r[sl] - lin0[sl]
+        return {"g": np.concatenate([g, qpd["rho_s"]]), "l": l, "u": uu,
+                "b": lo_r[eq] - lin0[eq] if len(eq) else None}
+
+    def _acceptable_to(self, trial, theta, phi, filt) -> bool:
+        """Filter acceptance and sufficient decrease of ``trial`` against ``(theta, phi)``."""
+        o = self.options
+        th_t, ph_t = trial.theta, trial.cost + trial.penalty
+        if not (np.isfinite(th_t) and np.isfinite(ph_t)):
+            return False
+        if not all(th_t <= (1 - o.gamma_theta) * tj or ph_t <= pj - o.gamma_phi * tj for tj, pj in filt):
+            return False
+        return th_t <= (1 - o.gamma_theta) * theta or ph_t <= phi - o.gamma_phi * theta
+
+    def _second_order_correction(self, ocp, lay, pt, trial, dz, du, qpd):
+        """QP step with the constraints' second-order error at the trial point removed.
+
+        Linearized constraints ``c(x) + J d = 0`` become ``J d_soc + c(x + d) - J d = 0``
+        (Waechter and Biegler 2005, section 2.4); for the dynamics that is the
+        defect ``c_k = f(z_k + dz_k, u_k + du_k) - z_{k+1} - A_k dz_k - B_k du_k``.
+        """
+        A, B = qpd["Ak"], qpd["Bk"]
+        c_soc = trial.fz - pt.z[1:] - np.einsum("kij,kj->ki", A, dz[:-1]) - np.einsum("kij,kj->ki", B, du)
+        st = lay["stages"]
+        nxr = np.einsum("mi,mi->m", qpd["Gz"], dz[st]) + np.einsum(
+            "mi,mi->m", qpd["Gu"], np.vstack([du, np.zeros((1, du.shape[1]))])[st])
+        v_soc = trial.rows - nxr
+        if qpd["backend"] == "sparse":
+            vec = self._sparse_vectors(lay, qpd, c_soc, pt.e0, v_soc)
+            w = None
+        else:
+            w = free_response(A, c_soc, pt.e0)
+            lin0 = v_soc + np.einsum("mi,mi->m", qpd["Gz"], w[st])
+            g = condensed_gradient(qpd["Gam"], w, qpd["Q"], qpd["gz"], qpd["gu"], qpd["S"])
+            vec = self._qp_vectors(lay, qpd, g, lin0)
+        qr = self._solve_qp(qpd, vec)
+        if not qr.ok:
+            return None
+        dz2, du2 = self._step(qpd, qr, w)
+        return dz2, du2, qr
 
     def _qp_duals(self, lay, qpd, qr):
         """Per-row signed multipliers (soft copies merged) and control-bound multipliers."""
@@ -713,21 +931,38 @@ class SQP:
         mu = np.zeros(m)
         eq, hard = lay["eq"], lay["ineq"]
         nh = len(hard)
-        mu[eq] = qr.y
+        if qpd["backend"] == "sparse":
+            mu[eq] = qr.y[qpd["iz"].size:]
+        else:
+            mu[eq] = qr.y
         mu[hard] = qr.z[:nh]
         su, sl = lay["soft_up"], lay["soft_lo"]
         mu[su] += qr.z[nh:nh + len(su)]
         mu[sl] += qr.z[nh + len(su):nh + len(su) + len(sl)]
         N, nu = qpd["gu"].shape
+        if qpd["backend"] == "sparse":
+            nin = qpd["nin"]
+            return mu, qr.z[nin:nin + N * nu].reshape(N, nu)
         return mu, qr.z_box[:N * nu].reshape(N, nu)
 
     # ---- KKT -------------------------------------------------------------------------
     def _kkt(self, ocp, lay, pt: _Point, qpd, mu_rows, mu_box) -> KKTResiduals:
         o = self.options
         N, nu = ocp.N, ocp.nu
-        # reduced gradient: g at du = 0 is grad_u of J along the linearized dynamics
-        grad = qpd["g"][:N * nu] + qpd["Crow"].T @ mu_rows + mu_box.reshape(-1)
-        stat = float(np.max(np.abs(grad))) if grad.size else 0.0
+        # costates solve the state stationarity exactly; what is left is the
+        # control stationarity (the reduced gradient of the Lagrangian)
+        st = lay["stages"]
+        agg = qpd["gz"].copy()
+        np.add.at(agg, st, qpd["Gz"] * mu_rows[:, None])
+        gu = qpd["gu"] + mu_box
+        inside = st < N
+        np.add.at(gu, st[inside], qpd["Gu"][inside] * mu_rows[inside, None])
+        A, B = qpd["Ak"], qpd["Bk"]
+        lam = agg[N]
+        for j in range(N - 1, -1, -1):
+            gu[j] += B[j].T @ lam
+            lam = agg[j] + A[j].T @ lam
+        stat = float(np.max(np.abs(gu))) if gu.size else 0.0
         rows, lo, hi = pt.rows, lay["lo"], lay["hi"]
         hard = lay["hard"]
         viol = np.maximum(rows - hi, 0.0) + np.maximum(lo - rows, 0.0)
@@ -757,31 +992,47 @@ class SQP:
 
     # ---- filter line search ------------------------------------------------------------
     def _filter_search(self, ocp, lay, pt, dz, du, qpd, qr, filt, theta_max, theta_min):
+        """Backtracking filter line search; returns ``(alpha, new point or None, QP used)``."""
         o = self.options
         phi = pt.cost + pt.penalty
         theta = pt.theta
         N, nu = du.shape
         # directional derivative of phi along the step (soft part: the QP's slack model)
-        s_qp = qr.x[N * nu:]
+        s_qp = self._slacks(qpd, qr)
         dphi = float(np.sum(qpd["gz"] * dz) + np.sum(qpd["gu"] * du)
                      + np.sum(qpd["rho_s"] * (s_qp - qpd["s_cur"])))
+        switching_base = dphi < 0
+
+        def acceptable(alpha, trial):
+            th_t, ph_t = trial.theta, trial.cost + trial.penalty
+            if not (np.isfinite(th_t) and np.isfinite(ph_t)) or th_t > theta_max:
+                return False
+            if not all(th_t <= (1 - o.gamma_theta) * tj or ph_t <= pj - o.gamma_phi * tj for tj, pj in filt):
+                return False
+            switching = switching_base and alpha * (-dphi) ** o.s_phi > o.delta * theta ** o.s_theta
+            if theta <= theta_min and switching:
+                return ph_t <= phi + o.eta * alpha * dphi                      # f-type step
+            if th_t <= (1 - o.gamma_theta) * theta or ph_t <= phi - o.gamma_phi * theta:
+                filt.append(((1 - o.gamma_theta) * theta, phi - o.gamma_phi * theta))
+                return True                                                   # h-type step
+            return theta == 0.0 and th_t == 0.0 and ph_t <= phi + 1e-12 * max(1.0, abs(phi))
+
         alpha = 1.0
+        first = True
         while alpha >= o.min_step:
             trial = self._point(ocp, lay, pt.z + alpha * dz, pt.u + alpha * du)
-            th_t, ph_t = trial.theta, trial.cost + trial.penalty
-            if np.isfinite(th_t) and np.isfinite(ph_t) and th_t <= theta_max and all(
-                    th_t <= (1 - o.gamma_theta) * tj or ph_t <= pj - o.gamma_phi * tj for tj, pj in filt):
-                switching = dphi < 0 and alpha * (-dphi) ** o.s_phi > o.delta * theta ** o.s_theta
-                if theta <= theta_min and switching:
-                    if ph_t <= phi + o.eta * alpha * dphi:
-                        return alpha, trial                               # f-type step
-                elif th_t <= (1 - o.gamma_theta) * theta or ph_t <= phi - o.gamma_phi * theta:
-                    filt.append(((1 - o.gamma_theta) * theta, phi - o.gamma_phi * theta))
-                    return alpha, trial                                   # h-type step
-                elif theta == 0.0 and ph_t <= phi + 1e-12 * max(1.0, abs(phi)):
-                    return alpha, trial                                   # converged to round-off
+            if acceptable(alpha, trial):
+                return alpha, trial, qr
+            if first and o.second_order_correction:
+                first = False
+                soc = self._second_order_correction(ocp, lay, pt, trial, dz, du, qpd)
+                if soc is not None:
+                    dz2, du2, qr2 = soc
+                    trial2 = self._point(ocp, lay, pt.z + dz2, pt.u + du2)
+                    if acceptable(1.0, trial2):
+                        return 1.0, trial2, qr2
             alpha *= o.backtrack
-        return alpha, None
+        return alpha, None, qr
 
 
 def _dist(a, b):
@@ -790,15 +1041,55 @@ def _dist(a, b):
         return np.where(np.isfinite(a) & np.isfinite(b), np.abs(a - b), 1.0)
 
 
+def _convexify_stages(Q, R, S, min_eig):
+    """Per-stage eigenvalue floor of ``[[Q_k, S_k], [S_k', R_k]]`` (sparse backend)."""
+    N1, nx, _ = Q.shape
+    N, nu, _ = R.shape
+    M = np.zeros((N1, nx + nu, nx + nu))
+    M[:, :nx, :nx] = Q
+    M[:N, nx:, nx:] = R
+    if S is not None:
+        M[:N, :nx, nx:] = S
+        M[:N, nx:, :nx] = np.swapaxes(S, 1, 2)
+    M[N:, nx:, nx:] = np.eye(nu)
+    lam, V = np.linalg.eigh(M)
+    if lam.min() >= min_eig:
+        return Q, R, S
+    lam = np.maximum(lam, min_eig)
+    M = np.einsum("kij,kj,klj->kil", V, lam, V)
+    return M[:, :nx, :nx], M[:N, nx:, nx:], M[:N, :nx, nx:]
+
+
 def _convexify(H, min_eig):
-    """``H + delta I`` with the smallest ``delta >= 0`` (up to a factor 10) making it positive definite."""
+    """``H + delta I`` with its smallest eigenvalue at least ``min_eig`` (``delta = 0`` when
+    ``H`` is already positive definite): an inertia correction that shifts the whole
+    spectrum, computed from the smallest eigenvalue (Lanczos for large ``H``)."""
+    n = len(H)
+    if n > 300:
+        # Lanczos for the smallest eigenvalue: O(n^2) per product instead of a factorization
+        from scipy.sparse.linalg import eigsh
+
+        lam_min = float(eigsh(H, k=1, which="SA", tol=1e-8, return_eigenvectors=False)[0])
+        if lam_min >= min_eig:
+            return H
+        delta = 1.01 * (min_eig - lam_min) + 1e-10 * float(np.max(np.abs(np.diag(H))))
+        return H + delta * np.eye(n)
     try:
         np.linalg.cholesky(H)
         return H
     except np.linalg.LinAlgError:
         pass
     lam_min = float(np.linalg.eigvalsh(H)[0])
-    return H + (min_eig - lam_min) * 1.01 * np.eye(len(H))
+    delta = 1.01 * (min_eig - lam_min) + 1e-12 * float(np.max(np.abs(np.diag(H))))
+    Hs = H + delta * np.eye(n)
+    for _ in range(30):
+        try:
+            np.linalg.cholesky(Hs)
+            return Hs
+        except np.linalg.LinAlgError:
+            delta *= 2.0
+            Hs = H + delta * np.eye(n)
+    raise np.linalg.LinAlgError("could not convexify the QP Hessian")
 
 
 def solve(ocp: OCP, z_init=None, u_init=None, *, duals=None, options: SQPOptions | None = None,
