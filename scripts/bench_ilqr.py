@@ -35,17 +35,19 @@ def _stats(times):
 def bench_ilqr(name: str, repeats: int) -> dict:
     from quadsim.scenarios import ilqr as S
 
-    times, results = [], []
+    times, cpu, results = [], [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = S.solve(name)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         results.append(res)
     res = results[-1]
     out = {"status": res.status.name, "iterations": res.iterations,
            "stage_iterations": list(res.stage_iterations), "cost": res.cost,
            "rejected_steps": int(sum(r.alpha == 0.0 for r in res.log)),
-           "iteration_time_median_s": float(np.median([r.time for r in res.log])), **_stats(times)}
+           "iteration_time_median_s": float(np.median([r.time for r in res.log])), **_stats(times),
+           "cpu_median_s": float(np.median(cpu))}
     out["parts"] = _parts(name, res)
     return out
 
@@ -58,12 +60,12 @@ def _parts(name: str, res, reps: int = 10) -> dict:
     model, cost, z0, _, _ = S.problem(name)
     lo, hi = model.u_min, model.u_max
 
-    def timed(fn):
+    def timed(fn):  # CPU time: less sensitive than wall time to a shared machine's load
         ts = []
         for _ in range(reps):
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             fn()
-            ts.append(time.perf_counter() - t0)
+            ts.append(time.process_time() - t0)
         return float(np.median(ts))
 
     A, B = model.jacobians(res.zs[:-1], res.us)
@@ -79,15 +81,11 @@ def _parts(name: str, res, reps: int = 10) -> dict:
     }
 
 
-def bench_ipopt(name: str, repeats: int, *, max_iter: int = 3000) -> dict:
+def _ipopt_solver(model, cost, z0, max_iter):
     import casadi as ca
 
-    from quadsim.scenarios import ilqr as S
-
-    model, cost, z0, us_init, _ = S.problem(name)
     p = model.params
-    N = cost.N
-    dt = p.dt
+    N, dt = cost.N, p.dt
     z = ca.SX.sym("z", 6)
     u = ca.SX.sym("u", 2)
 
@@ -113,32 +111,47 @@ def bench_ipopt(name: str, repeats: int, *, max_iter: int = 3000) -> dict:
         0.5 * ca.sum1(ca.sum2(ca.DM(Rd.T) * (U - ca.DM(cost.u_ref.T)) ** 2))
     g = ca.vertcat(ca.vec(Z[:, 0] - ca.DM(z0)), ca.vec(F(Z[:, :N], U) - Z[:, 1:]))
     x = ca.vertcat(ca.vec(Z), ca.vec(U))
+    return ca.nlpsol("ocp", "ipopt", {"x": x, "f": J, "g": g},
+                     {"expand": True, "print_time": False,
+                      "ipopt": {"print_level": 0, "max_iter": max_iter, "sb": "yes"}})
+
+
+def bench_ipopt(name: str, repeats: int, *, max_iter: int = 3000, continuation: bool = False) -> dict:
+    """Ipopt on the same OCP; with ``continuation`` it also walks the iLQR's weight stages."""
+    from quadsim.scenarios import ilqr as S
+
+    model, cost, z0, us_init, wps = S.problem(name)
+    p = model.params
+    N = cost.N
+    scales = (tuple(S.CONTINUATION) if continuation else ()) + (1.0,)
     t_build = time.perf_counter()
-    solver = ca.nlpsol("ocp", "ipopt", {"x": x, "f": J, "g": g},
-                       {"expand": True, "print_time": False,
-                        "ipopt": {"print_level": 0, "max_iter": max_iter, "sb": "yes"}})
+    solvers = [_ipopt_solver(model, S.problem(name, scale=s)[1], z0, max_iter) for s in scales]
     t_build = time.perf_counter() - t_build
     nz = 6 * (N + 1)
     lbx = np.concatenate([np.full(nz, -np.inf), np.full(2 * N, p.u_min)])
     ubx = np.concatenate([np.full(nz, np.inf), np.full(2 * N, p.u_max)])
     zs_init = model.rollout(z0, us_init)
-    x0 = np.concatenate([zs_init.ravel(), us_init.ravel()])  # column-major vec of [6, N+1] = row-major [N+1, 6]
-    times, sol, stats = [], None, None
+    times, cpu, iters = [], [], 0
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+        # column-major vec of [6, N+1] is the row-major [N+1, 6]
+        x = np.concatenate([zs_init.ravel(), us_init.ravel()])
+        t0, c0 = time.perf_counter(), time.process_time()
+        iters = 0
+        for solver in solvers:
+            sol = solver(x0=x, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+            x = np.asarray(sol["x"]).ravel()
+            iters += int(solver.stats()["iter_count"])
         times.append(time.perf_counter() - t0)
-        stats = solver.stats()
-    xs = np.asarray(sol["x"]).ravel()
-    zs = xs[:nz].reshape(N + 1, 6)
-    us = xs[nz:].reshape(N, 2)
+        cpu.append(time.process_time() - c0)
+    stats = solvers[-1].stats()
+    zs = x[:nz].reshape(N + 1, 6)
+    us = x[nz:].reshape(N, 2)
     out = {"status": stats["return_status"], "success": bool(stats["success"]),
-           "iterations": int(stats["iter_count"]), "cost": float(sol["f"]),
+           "iterations": iters, "cost": float(sol["f"]),
            "cost_of_its_controls_rolled_out": cost.value(model.rollout(z0, us), us),
-           "build_s": t_build, **_stats(times)}
-    wps = S.problem(name)[4]
-    out["waypoint_errors"] = [{"position": float(np.hypot(*(zs[int(round(w.time / dt))] - w.state)[[0, 2]])),
-                               "angle": float(abs(zs[int(round(w.time / dt))][4] - w.state[4]))} for w in wps]
+           "build_s": t_build, **_stats(times), "cpu_median_s": float(np.median(cpu))}
+    out["waypoint_errors"] = [{"position": float(np.hypot(*(zs[int(round(w.time / p.dt))] - w.state)[[0, 2]])),
+                               "angle": float(abs(zs[int(round(w.time / p.dt))][4] - w.state[4]))} for w in wps]
     return out
 
 
@@ -161,13 +174,18 @@ def main(argv=None):
               f"{il['iterations']} iterations {tuple(il['stage_iterations'])}, cost {il['cost']:.3f}, "
               f"{il['status']}; per iteration {1e3 * il['iteration_time_median_s']:.1f} ms")
         print("   parts [ms]: " + ", ".join(f"{k[:-2]} {1e3 * v:.2f}" for k, v in il["parts"].items()))
+        print(f"   CPU time median {il['cpu_median_s']:.3f} s")
         if not a.no_ipopt:
-            ip = bench_ipopt(name, a.repeats, max_iter=3 if a.quick else 3000)
-            entry["ipopt"] = ip
-            entry["ratio_ipopt_over_ilqr"] = ip["median_s"] / il["median_s"]
-            print(f"{name} Ipopt: median {ip['median_s']:.3f} s (p95 {ip['p95_s']:.3f}), {ip['iterations']} "
-                  f"iterations, cost {ip['cost']:.3f}, {ip['status']}; build {ip['build_s']:.2f} s; "
-                  f"Ipopt / iLQR = {entry['ratio_ipopt_over_ilqr']:.2f}")
+            for key, cont in (("ipopt", False), ("ipopt_continuation", True)):
+                if cont and a.quick:
+                    continue
+                ip = bench_ipopt(name, a.repeats, max_iter=3 if a.quick else 3000, continuation=cont)
+                entry[key] = ip
+                entry[f"ratio_{key}_over_ilqr"] = ip["median_s"] / il["median_s"]
+                print(f"{name} {key}: median {ip['median_s']:.3f} s (p95 {ip['p95_s']:.3f}, CPU "
+                      f"{ip['cpu_median_s']:.3f}), {ip['iterations']} iterations, cost {ip['cost']:.3f}, "
+                      f"{ip['status']}; build {ip['build_s']:.2f} s; wall ratio Ipopt / iLQR = "
+                      f"{entry[f'ratio_{key}_over_ilqr']:.2f}")
         report["tasks"][name] = entry
     report["load_after"] = os.getloadavg()
     print(f"load average before {np.round(report['load_before'], 2).tolist()}, "

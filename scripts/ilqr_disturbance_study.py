@@ -94,7 +94,7 @@ def plot(results, path):
     axes[1].axhline(5, color="k", lw=0.7, ls="--")
     axes[1].set_ylabel("position error [cm]")
     axes[1].grid(alpha=0.3)
-    fig.suptitle("iLQR plan + TVLQR feedback under the course disturbance (MuJoCo)")
+    fig.suptitle("iLQR plans under the course disturbance (MuJoCo): TVLQR feedback only vs re-planning")
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
