@@ -99,6 +99,7 @@ class NLMPCOptions:
         lqr_state_weight, lqr_control_weight: weights of the pre-stabilising TVLQR.
         qp_eps_abs: ProxSuite's tolerance in the first solve.
         step_qp_eps_abs: ProxSuite's tolerance at the later steps.
+        step_prestabilize: pre-stabilise the later steps' OCPs too.
         backend: the SQP's QP form, ``"sparse"`` (stacked) or ``"condensed"``.
         proximal: weight [1/N^2] of a proximal term ``rho/2 |du|^2`` on the thrust step
             (Levenberg-Marquardt damping, passed through the SQP's Hessian hook): the
@@ -125,6 +126,7 @@ class NLMPCOptions:
     lqr_control_weight: float = 1.0
     qp_eps_abs: float = 1e-6
     step_qp_eps_abs: float = 1e-4
+    step_prestabilize: bool = True
     backend: str = "condensed"
     prestabilize: bool = True
     proximal: float = 0.0
@@ -192,10 +194,10 @@ class ChardonnayNLMPC:
         self._hold_gain = None
 
     # ---- the optimal control problem ---------------------------------------------------
-    def _gains(self, xr, ur):
+    def _gains(self, xr, ur, prestabilize=None):
         """TVLQR gains ``K [N, 2, 8]`` along the warm start (the shared Riccati pass)."""
         o = self.options
-        if not o.prestabilize:
+        if not (o.prestabilize if prestabilize is None else prestabilize):
             return np.zeros((len(ur), ch.NU, ch.NX))
         A, B = ch.jacobians(xr[:-1], ur, self.p, o.method)
         N = len(ur)
@@ -205,7 +207,8 @@ class ChardonnayNLMPC:
                             np.eye(ch.NX) * o.lqr_state_weight, np.zeros(ch.NX))
         return np.asarray(res.K)
 
-    def _ocp(self, x0, s0, xr, ur, K, soft_terminal=False, proximal=0.0, radius=np.inf):
+    def _ocp(self, x0, s0, xr, ur, K, soft_terminal=False, proximal=0.0, radius=np.inf,
+             prestabilize=None):
         o, p = self.options, self.p
         N = len(ur)
         # u = off_k + K_k x + v,  off_k = u_ref_k - K_k x_ref_k
@@ -251,7 +254,7 @@ class ChardonnayNLMPC:
                                            np.arange(1, N + 1), name="tilt epigraph"))
         u_lo = np.tile([-np.inf, -np.inf, 0.0], (N, 1))
         u_hi = np.tile([np.inf, np.inf, np.pi / 2], (N, 1))
-        if o.prestabilize:
+        if o.prestabilize if prestabilize is None else prestabilize:
             Kz = np.zeros((N, 2, NXA))
             Kz[:, :, :ch.NX] = K
             Cu = np.zeros((N, 2, NUA))
@@ -319,11 +322,11 @@ class ChardonnayNLMPC:
         return StageConstraint.nonlinear(fun, jac, np.arange(N), name="rod compression")
 
     def _solve(self, x0, xr, ur, sigma, max_iter, soft_terminal=False, proximal=None, radius=np.inf,
-               eps=None):
-        K = self._gains(xr, ur)
+               eps=None, prestabilize=None):
+        K = self._gains(xr, ur, prestabilize)
         s0 = self._past_tilt
         prox = self.options.proximal if proximal is None else proximal
-        ocp, thrust = self._ocp(x0, s0, xr, ur, K, soft_terminal, prox, radius)
+        ocp, thrust = self._ocp(x0, s0, xr, ur, K, soft_terminal, prox, radius, prestabilize)
         N = len(ur)
         z = np.zeros((N + 1, NXA))
         z[:, :ch.NX] = xr
@@ -387,7 +390,8 @@ class ChardonnayNLMPC:
             else:
                 xr, ur, sig = self._x_ref, self._u_ref, self._sigma
             res, xs, us, sg = self._solve(z, xr, ur, sig, self.options.iterations,
-                                          eps=self.options.step_qp_eps_abs)
+                                          eps=self.options.step_qp_eps_abs,
+                                          prestabilize=self.options.step_prestabilize)
             iters = res.iterations
             if res.status in (SQPStatus.QP_FAILED, SQPStatus.INFEASIBLE,
                               SQPStatus.LINE_SEARCH_FAILED) or not np.all(np.isfinite(us)):
