@@ -62,7 +62,7 @@ __all__ = ["Axis", "RunSpec", "SweepResult", "parse_axis", "parse_seeds", "grid_
 
 MISMATCH_FIELDS = tuple(f.name for f in fields(Mismatch))
 # record fields that depend on who ran it and when, not on the run itself
-VOLATILE_FIELDS = ("wall_s", "worker")
+VOLATILE_FIELDS = ("wall_s", "cpu_s", "worker")
 # per-run metrics aggregated per cell (p50, p95, max over the cell's runs)
 METRICS = ("position_rms_m", "position_max_m", "kick_distance_max_m", "kick_distance_median_m",
            "saturated_commands", "thrust_violation_N", "solve_time_p50_s", "solve_time_p95_s",
@@ -351,7 +351,7 @@ def run_one(ref, spec: RunSpec) -> dict:
 
     sc, ctrl = _scenario_and_controller(ref)
     mm = dict(spec.mismatch)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         traj = simulate(sc, controller=ctrl, plant=spec.plant, disturbance=spec.disturbance,
                         mismatch=mm, seed=spec.seed, duration=spec.duration)
@@ -359,7 +359,7 @@ def run_one(ref, spec: RunSpec) -> dict:
         traj = exc.trajectory
         if traj is None:
             raise
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     ev = sc.evaluate(traj, disturbance=spec.disturbance)
     checks = [{"name": c["name"], "value": _finite(c["value"]), "target": c["target"], "op": c["op"],
                "passed": bool(c["passed"])} for c in ev["checks"]]
@@ -370,6 +370,7 @@ def run_one(ref, spec: RunSpec) -> dict:
            "steps": int(traj.steps), "checks": checks}
     rec.update(run_metrics(traj))
     rec["wall_s"] = wall
+    rec["cpu_s"] = cpu  # CPU time of this process: wall >> cpu means the cores are shared
     rec["worker"] = f"{os.uname().nodename}:{os.getpid()}"
     return rec
 
@@ -444,7 +445,7 @@ class _InProcess:
     def wait_one(self, pending):
         return pending.popleft()
 
-    def close(self, cancel=False):
+    def close(self, pending=(), cancel=False):
         pass
 
 
@@ -469,7 +470,7 @@ class _Pool:
         pending.remove(f)
         return f
 
-    def close(self, cancel=False):
+    def close(self, pending=(), cancel=False):
         self.pool.shutdown(wait=True, cancel_futures=cancel)
 
 
@@ -497,9 +498,9 @@ class _Dask:
         pending.remove(f)
         return f
 
-    def close(self, cancel=False):
-        if cancel:
-            self.client.cancel(list(getattr(self, "_pending", [])))
+    def close(self, pending=(), cancel=False):
+        if cancel and pending:
+            self.client.cancel(list(pending))
         if self.own:
             self.client.close()
 
@@ -796,7 +797,7 @@ def _write_outputs(res: SweepResult, out: Path, heatmap_axes) -> dict:
         run_rows.append(row)
     run_cols = (["index", "cell", "key", "scenario", "plant", *axes_names, "mismatch", "seed",
                  "disturbance", "status", "passed", "failed_step", "steps", *METRICS, *check_names,
-                 "error", "wall_s", "worker"])
+                 "error", "wall_s", "cpu_s", "worker"])
     _write_csv(out / "runs.csv", run_rows, run_cols)
     files["runs_csv"] = "runs.csv"
     cell_cols = ["cell", *axes_names, "mismatch", "disturbance", "n", "passed", "success_rate",
@@ -963,6 +964,7 @@ def run_sweep(scenario, grid: Sequence | None = None, seeds=10, *, samples: int 
         bar = tqdm(total=len(specs), initial=reused, desc=f"sweep {name}", unit="run",
                    disable=not sys.stderr.isatty(), mininterval=0.5, smoothing=0.05)
     executor = None
+    pending: deque = deque()
     interrupted = False
     try:
         if todo:
@@ -975,13 +977,11 @@ def run_sweep(scenario, grid: Sequence | None = None, seeds=10, *, samples: int 
                 executor = _Pool(max(1, min(n, len(todo))))
             chunk = chunksize or _default_chunk(len(todo), executor.nworkers)
             chunks = deque(todo[i:i + chunk] for i in range(0, len(todo), chunk))
-            pending: deque = deque()
             window = 4 * executor.nworkers
             with _single_thread_env() if isinstance(executor, _Pool) else contextlib.nullcontext():
                 while chunks or pending:
                     while chunks and len(pending) < window:
                         pending.append(executor.submit(_run_chunk, ref, chunks.popleft()))
-                    executor._pending = pending
                     fut = executor.wait_one(pending)
                     for rec in fut.result():
                         rec = _clean_nan(rec)
@@ -993,12 +993,12 @@ def run_sweep(scenario, grid: Sequence | None = None, seeds=10, *, samples: int 
                         log.flush()
                     if bar is not None:
                         bar.update(len(fut.result()))
-    except KeyboardInterrupt:
+    except BaseException:  # Ctrl-C or a bug in a run: drop the queued work, keep what finished
         interrupted = True
         raise
     finally:
         if executor is not None:
-            executor.close(cancel=interrupted)
+            executor.close(pending, cancel=interrupted)
         if bar is not None:
             bar.close()
         if log is not None:

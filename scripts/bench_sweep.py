@@ -64,17 +64,20 @@ def throughput(scenario: str, runs: int, repeat: int, executors, code: str, dura
                 walls.append(wall)
                 rates.append(len(res.runs) / wall)
             per_run = float(np.median([r["wall_s"] for r in res.runs]))
+            cpu_run = float(np.median([r["cpu_s"] for r in res.runs]))
         finally:
             if ctx is not None:
                 ctx.close()
         out[label] = {"runs": len(res.runs), "repeat": repeat, "runs_per_s_median": float(np.median(rates)),
                       "runs_per_s_p5": float(np.percentile(rates, 5)), "wall_s_median": float(np.median(walls)),
                       "wall_s_p95": float(np.percentile(walls, 95)),
-                      "sim_s_per_run_median": per_run, "load": _load()}
+                      "sim_s_per_run_median": per_run, "cpu_s_per_run_median": cpu_run,
+                      "load": _load()}
         r = out[label]
         print(f"{label:28s} {r['runs']:4d} runs  {r['runs_per_s_median']:6.2f} runs/s median "
               f"(p5 {r['runs_per_s_p5']:.2f}), wall median {r['wall_s_median']:.1f} s p95 {r['wall_s_p95']:.1f} s, "
-              f"{1e3 * per_run:.0f} ms per run in the worker; load {r['load']}", flush=True)
+              f"per run in the worker {1e3 * per_run:.0f} ms wall / {1e3 * cpu_run:.0f} ms CPU; "
+              f"load {r['load']}", flush=True)
     return out
 
 
