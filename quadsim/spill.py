@@ -198,3 +198,98 @@ def physical_spill(traj) -> PhysicalSpill:
     return PhysicalSpill(times=f[:, 0], axial=axial, angle=angle,
                          fraction_out=float(np.mean(axial <= 0.0)), worst_axial=float(axial[k]),
                          worst_time=float(f[k, 0]), max_angle=float(np.max(angle)))
+
+
+# ---- stretch: the first slosh mode -----------------------------------------------------
+
+SLOSH_OMEGA = 6.9          # [rad/s] first mode of a 2l/3-wide, 1.3l-deep rectangular cup at g = 10
+SLOSH_MASS_FRACTION = 0.13  # share of the liquid taking part in it
+
+
+def slosh_frequency(width: float, depth: float, g: float) -> float:
+    """First sloshing mode of a rectangular (2D) tank: ``w^2 = (pi g / W) tanh(pi h / W)`` [rad/s]."""
+    k = np.pi / width
+    return float(np.sqrt(g * k * np.tanh(k * depth)))
+
+
+def slosh_mass_fraction(width: float, depth: float) -> float:
+    """Share of the liquid in the first mode: ``8 W tanh(pi h / W) / (pi^3 h)``."""
+    return float(8 * width * np.tanh(np.pi * depth / width) / (np.pi**3 * depth))
+
+
+@dataclass(frozen=True)
+class SloshResult:
+    """The first slosh mode driven by the cup's measured motion (one-way coupled).
+
+    Attributes:
+        times: ``[M]`` [s]; phi: ``[M]`` surface tilt relative to the cup [rad].
+        kept: kept fraction with the course's rim rule applied to ``phi`` instead of alpha.
+        max_abs_tan: largest ``|tan phi|``.
+        empty_time: first time the rim rule empties the cup (``|tan phi| >= 3.9``), or nan.
+        omega, zeta, length: the equivalent pendulum (rad/s, damping ratio, m).
+    """
+
+    times: np.ndarray
+    phi: np.ndarray
+    kept: float
+    max_abs_tan: float
+    omega: float
+    zeta: float
+    length: float
+    empty_time: float
+
+    @property
+    def kept_percent(self) -> float:
+        return 100.0 * self.kept
+
+
+def slosh_estimate(traj, *, omega: float | None = None, zeta: float = 0.02,
+                   pivot_height: float | None = None) -> SloshResult:
+    r"""Kept drink when the liquid's surface follows its first slosh mode instead of staying level.
+
+    The course rule assumes the surface stays horizontal in the world.  A real
+    liquid's surface follows the apparent gravity, which for this cup is always
+    along the rod (its specific force is ``F/mc`` along the rod), with the
+    dynamics of its sloshing modes.  The first mode is an equivalent pendulum
+    of length ``L = g / omega^2`` hinged on the cup axis at ``pivot_height``
+    above the base; in the cup frame (rotating at ``alpha'``) its deflection
+    ``phi`` obeys::
+
+        L phi'' = -a_z sin(phi) - (L + h_p cos(phi)) alpha'' - 2 zeta omega L phi'
+
+    with ``a_z = -F/mc`` the accelerometer's axial specific force (the
+    restoring "gravity", which vanishes in free fall) and ``alpha''`` the cup's
+    angular acceleration (the Euler force).  The surface is taken
+    perpendicular to the pendulum, so the rim rule becomes
+    ``level <= 1.3 l - (l/3) |tan phi|``.  One-way coupled: the 13 % of the
+    liquid in the mode is not fed back to the flight (a first estimate, not an
+    MJCF body).  Needs a MuJoCo run with ``substeps_log=True``.
+    """
+    if traj.fine is None or len(traj.fine) < 3:
+        raise ValueError("slosh_estimate needs traj.fine (a MuJoCo run with substeps_log=True)")
+    l = float(traj.params.get("l", 1.0))
+    g = float(traj.params.get("g", 10.0))
+    om = SLOSH_OMEGA if omega is None else omega
+    L = g / om**2
+    hp = 0.5 * CUP_HEIGHT * l if pivot_height is None else pivot_height
+    f = np.asarray(traj.fine)
+    t = f[:, 0]
+    wa = f[:, 1 + 3] + f[:, 1 + 5]
+    add = np.gradient(wa, t)
+    az = f[:, 1 + _NX + 2].copy()
+    az[0] = az[1]  # the t = 0 sample precedes the first command
+    phi = np.zeros(len(t))
+    dphi = 0.0
+    for k in range(len(t) - 1):  # semi-implicit Euler at the physics step (1 ms << 1/omega)
+        h = t[k + 1] - t[k]
+        acc = (-az[k] * np.sin(phi[k]) - (L + hp * np.cos(phi[k])) * add[k]) / L - 2 * zeta * om * dphi
+        dphi += h * acc
+        phi[k + 1] = phi[k] + h * dphi
+    cap = rim_level(phi, l)
+    level = np.minimum.accumulate(cap)
+    with np.errstate(over="ignore"):
+        tan = np.where(np.abs(phi) >= np.pi / 2, np.inf, np.abs(np.tan(phi)))
+    empty = np.nonzero(level <= 0.0)[0]
+    return SloshResult(times=t, phi=phi, kept=float(level[-1] / (CUP_HEIGHT * l)),
+                       max_abs_tan=float(np.max(tan)), omega=om, zeta=zeta, length=L,
+                       empty_time=float(t[empty[0]]) if len(empty) else float("nan"))
