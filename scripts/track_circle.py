@@ -9,6 +9,7 @@ scenario's criteria.  ``--compare-naive`` adds the seeds' naive linearization
 are centred on the linearization point) next to the flat one.
 
     .venv/bin/python scripts/track_circle.py [--seed 0] [--mismatch mass=0.8] [--compare-naive] [--quick]
+    .venv/bin/python scripts/track_circle.py --study 20     # kick recovery over 20 seeds, mass study
 """
 
 from __future__ import annotations
@@ -20,6 +21,56 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def study(n_seeds: int, out: Path, workers: int = 2):
+    """tvlqr_circle: recovery from kicks over seeds (mass x0.8, x1, x1.2) and RMS over a mass range."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    jobs = [(m, s) for m in (1.0, 0.8, 1.2) for s in range(n_seeds)]
+    masses = [0.5, 0.6, 0.7, 0.8, 1.2, 1.3, 1.4, 1.5, 1.6]
+    with ProcessPoolExecutor(workers) as ex:
+        kicks = list(ex.map(_kick_run, jobs))
+        calm = list(ex.map(_calm_run, masses))
+    table = {"kicks": [], "calm": []}
+    for m in (1.0, 0.8, 1.2):
+        rec = np.concatenate([r for mm, r, _ in kicks if mm == m])
+        d1 = np.concatenate([d for mm, _, d in kicks if mm == m])
+        row = {"mass": m, "seeds": n_seeds, "kicks": int(len(rec)),
+               "recovered_within_1s": float(np.mean(rec <= 1.0)),
+               "distance_1s_after_kick_median_m": float(np.median(d1)),
+               "distance_1s_after_kick_p90_m": float(np.percentile(d1, 90)),
+               "distance_1s_after_kick_worst_m": float(np.max(d1))}
+        table["kicks"].append(row)
+        print(f"mass x{m}: {row['recovered_within_1s']:.0%} of {row['kicks']} kicks back within 5 cm within 1 s; "
+              f"distance 1 s after a kick median {row['distance_1s_after_kick_median_m']:.3f} m, "
+              f"p90 {row['distance_1s_after_kick_p90_m']:.3f} m, worst {row['distance_1s_after_kick_worst_m']:.3f} m")
+    for m, rms, ok in calm:
+        table["calm"].append({"mass": m, "position_rms_after_1s_m": rms, "ok": ok})
+        print(f"mass x{m}: no disturbance, position RMS after 1 s {rms:.4f} m {'' if ok else '(run failed)'}")
+    (out / "track_circle_study.json").write_text(json.dumps(table, indent=1))
+    return table
+
+
+def _kick_run(job):
+    import quadsim
+    from quadsim.metrics import distance_after_kicks
+    from quadsim.scenarios.lqr import recovery_times
+
+    m, seed = job
+    traj = quadsim.simulate("tvlqr_circle", disturbance=True, mismatch={"mass": m}, seed=seed)
+    return m, recovery_times(traj), distance_after_kicks(traj, 1.0)
+
+
+def _calm_run(m):
+    import quadsim
+    from quadsim.metrics import tracking_rms
+
+    try:
+        traj = quadsim.simulate("tvlqr_circle", mismatch={"mass": m})
+    except quadsim.SimulationError as exc:
+        traj = exc.trajectory
+    return m, tracking_rms(traj, t_from=1.0) if traj.ok else float("inf"), traj.ok
 
 
 def main(argv=None):
@@ -34,9 +85,13 @@ def main(argv=None):
     ap.add_argument("--compare-naive", action="store_true")
     ap.add_argument("--no-record", action="store_true")
     ap.add_argument("--quick", action="store_true", help="tvlqr_circle only, 2 s, no files but the npz")
+    ap.add_argument("--study", type=int, default=0, metavar="SEEDS",
+                    help="only the kick-recovery and mass study over SEEDS seeds")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "track_circle")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
+    if a.study:
+        return study(a.study, a.out)
     names = ["tvlqr_circle"] if a.quick else ["tvlqr_circle", "tvlqr_circle_pi4"]
     variants = ["flat"] + (["naive"] if a.compare_naive else [])
     results = {}
