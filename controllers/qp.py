@@ -208,16 +208,16 @@ def condense(A: np.ndarray, B: np.ndarray, c: np.ndarray, e0: np.ndarray):
         and ``w [N + 1, nx]``.
     """
     N, nx, nu = B.shape
-    Gam = np.zeros((N + 1, nx, N * nu))
-    w = np.empty((N + 1, nx))
-    w[0] = e0
+    n = N * nu
+    # one extra column carries w, so each stage is a single product
+    G = np.empty((N + 1, nx, n + 1))
+    G[0] = 0.0
+    G[0, :, n] = e0
     for k in range(N):
-        cols = k * nu
-        if cols:
-            np.matmul(A[k], Gam[k, :, :cols], out=Gam[k + 1, :, :cols])
-        Gam[k + 1, :, cols:cols + nu] = B[k]
-        w[k + 1] = A[k] @ w[k] + c[k]
-    return Gam, w
+        np.matmul(A[k], G[k], out=G[k + 1])
+        G[k + 1, :, k * nu:(k + 1) * nu] = B[k]
+        G[k + 1, :, n] += c[k]
+    return G[:, :, :n], G[:, :, n]
 
 
 def free_response(A: np.ndarray, c: np.ndarray, e0: np.ndarray) -> np.ndarray:
@@ -263,24 +263,24 @@ def condensed_cost(Gam, w, Q, gz, R, gu, S=None, A=None, B=None):
             M = np.einsum("kin,kij->nkj", Gam[:N], S).reshape(n, N * nu)
             H += M + M.T
     else:
-        H = np.zeros((n, n))
         Qf = np.einsum("ki,ij->kij", Q, np.eye(nx)) if Q.ndim == 2 else Q
-        M = Qf[N].copy()
-        for i in range(N - 1, -1, -1):
-            r0, r1 = i * nu, (i + 1) * nu
-            BM = B[i].T @ M                                   # [nu, nx]
-            H[r0:r1, :r1] = BM @ Gam[i + 1, :, :r1]
-            if S is not None and i:
-                H[r0:r1, :r0] += S[i].T @ Gam[i, :, :r0]
-            M = Qf[i] + A[i].T @ M @ A[i]
-        # the loop filled block rows up to the diagonal: mirror the strict lower part
-        low = np.tril(H, -1)
-        H = low + low.T + np.diag(np.diag(H))
+        M = np.empty((N + 1, nx, nx))
+        M[N] = Qf[N]
+        for i in range(N - 1, 0, -1):
+            M[i] = Qf[i] + A[i].T @ M[i + 1] @ A[i]
+        # block row i of the lower triangle: B_i' M_{i+1} Gam_{i+1} (columns j <= i)
+        BM = np.matmul(np.swapaxes(B, 1, 2), M[1:])                  # [N, nu, nx]
+        rows = np.matmul(BM, Gam[1:])                                 # [N, nu, n]
         if S is not None:
-            for i in range(N):
-                r0, r1 = i * nu, (i + 1) * nu
-                blk = H[r0:r1, r0:r1]
-                H[r0:r1, r0:r1] = 0.5 * (blk + blk.T)
+            rows[1:] += np.matmul(np.swapaxes(S[1:], 1, 2), Gam[1:N])
+        H = rows.reshape(n, n)
+        H = np.tril(H, -1)
+        di = np.arange(N)
+        blocks = np.matmul(BM, B)                                     # diagonal blocks
+        H = H + H.T
+        for r in range(nu):
+            for c in range(nu):
+                H[di * nu + r, di * nu + c] = blocks[:, r, c]
     if R.ndim == 2:
         H[np.diag_indices(n)] += R.reshape(-1)
     else:

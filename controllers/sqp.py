@@ -69,7 +69,7 @@ from typing import Callable
 
 import numpy as np
 
-from .qp import DenseQP, QPStatus, condense, condensed_cost, condensed_gradient, free_response, stage_rows
+from .qp import DenseQP, QPResult, QPStatus, condense, condensed_cost, condensed_gradient, free_response, stage_rows
 
 __all__ = [
     "SQPStatus", "QuadraticCost", "StageConstraint", "OCP", "SQPOptions", "KKTResiduals",
@@ -281,6 +281,10 @@ class SQPOptions:
         qp_eps_abs: ProxSuite's absolute tolerance.
         qp_max_iter: ProxSuite's iteration cap.
         soft_quadratic: ``eps`` of the ``eps/2 s^2`` regularization of the slacks.
+        soft_mode: ``"elastic"``: solve each QP with the soft rows hard first and add the
+            slacks only when that QP is infeasible or a soft multiplier reaches its
+            penalty (same answer; ProxSuite needs ~40x fewer iterations without the
+            slacks, docs/sqp_mpc.md); ``"slack"``: always with the slacks.
         hessian_min_eig: smallest eigenvalue kept when an exact Hessian is convexified.
         warm_start_duals: pass multiplier guesses to ProxSuite (off: see controllers/qp.py).
         backend: ``"condensed"`` (ProxSuite dense on the condensed QP), ``"sparse"``
@@ -305,6 +309,7 @@ class SQPOptions:
     qp_eps_abs: float = 1e-9
     qp_max_iter: int = 1000
     soft_quadratic: float = 1e-6
+    soft_mode: str = "elastic"
     hessian_min_eig: float = 1e-8
     warm_start_duals: bool = False
     backend: str = "condensed"
@@ -399,13 +404,13 @@ class SQPResult:
     def converged(self) -> bool:
         return self.status is SQPStatus.CONVERGED
 
-    def shifted(self, dynamics: Callable | None = None):
+    def shifted(self, dynamics: Callable | None = None, *, duals: bool = True):
         """Warm start for the problem one stage later: ``(z, u, duals)``.
 
         States and controls move one stage forward; the last control is
         repeated and the last state is ``dynamics(z_N, u_{N-1})`` when given
         (else repeated).  Row multipliers move to the row with the same group and
-        index one stage earlier (zero where none).
+        index one stage earlier (zero where none); ``duals=False`` skips them (None).
         """
         z = np.empty_like(self.z)
         u = np.empty_like(self.u)
@@ -417,6 +422,8 @@ class SQPResult:
             z[-1] = self.z[-1]
         else:
             z[-1] = dynamics(self.z[-1:], self.u[-1:], np.array([N - 1]))[0]
+        if not duals:
+            return z, u, None
         mu_rows, mu_box = self.duals
         mb = np.empty_like(mu_box)
         mb[:-1] = mu_box[1:]
@@ -455,6 +462,8 @@ class SQP:
         self.qp = DenseQP(eps_abs=o.qp_eps_abs, max_iter=o.qp_max_iter, warm_start_duals=o.warm_start_duals)
         self._layout_cache = {}
         self._sparse = None
+        self.qp_hard = DenseQP(eps_abs=o.qp_eps_abs, max_iter=o.qp_max_iter)
+        self.elastic_fallbacks = 0      # QPs that needed the slacks (diagnostics)
 
     # ---- constraint rows -------------------------------------------------------------
     def _layout(self, ocp: OCP):
@@ -672,6 +681,9 @@ class SQP:
                         new_rows, new_box = self._qp_duals(lay, qpd, qr)
                         alpha, pt_new = 1.0, trial
                 watched_out = False
+            elif it == o.max_iter - 1 and not o.final_kkt:
+                # last real-time step: nothing more is evaluated at the new iterate
+                pt_new = _Point(pt.z + dz, pt.u + du, None, None, None, None, np.nan, 0.0, np.nan)
             else:
                 pt_new = self._point(ocp, lay, pt.z + dz, pt.u + du)
             log.append(IterationLog(**entry, step=alpha, qp_iterations=qr.iterations,
@@ -853,6 +865,22 @@ class SQP:
                 o = self.options
                 self._sparse = SparseQP(eps_abs=o.qp_eps_abs, max_iter=o.qp_max_iter)
             return self._sparse.solve(qpd["H"], qpd["g"], qpd["A"], vec["b"], qpd["C"], vec["l"], vec["u"])
+        ns = qpd["ns"]
+        if ns and self.options.soft_mode == "elastic":
+            # the soft rows as hard rows first: when that QP is feasible and every soft
+            # row's multiplier is below its penalty, its answer (with s = 0) solves the
+            # exact-penalty QP too; otherwise solve the QP with the slacks
+            nd = len(qpd["lb"]) - ns
+            A = qpd["A"]
+            qr = self.qp_hard.solve(qpd["H"][:nd, :nd], vec["g"][:nd], qpd["C"][:, :nd], vec["l"], vec["u"],
+                                    qpd["lb"][:nd], qpd["ub"][:nd], A=None if A is None else A[:, :nd], b=vec["b"])
+            nh = qpd["C"].shape[0] - ns
+            if qr.ok and np.all(np.abs(qr.z[nh:]) < qpd["rho_s"]):
+                return QPResult(status=qr.status, x=np.concatenate([qr.x, np.zeros(ns)]), y=qr.y, z=qr.z,
+                                z_box=np.concatenate([qr.z_box, qpd["rho_s"] - np.abs(qr.z[nh:])]),
+                                iterations=qr.iterations, solve_time=qr.solve_time,
+                                primal_residual=qr.primal_residual, dual_residual=qr.dual_residual)
+            self.elastic_fallbacks += 1
         return self.qp.solve(qpd["H"], vec["g"], qpd["C"], vec["l"], vec["u"], qpd["lb"], qpd["ub"],
                              A=qpd["A"], b=vec["b"])
 
