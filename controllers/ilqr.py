@@ -147,6 +147,7 @@ class PlanarModel:
         self.params = params
         self.method = method
         self.u_min, self.u_max = float(params.u_min), float(params.u_max)
+        self._memo = None  # (K, k, zs_old, us_old) of the last forward pass, as lists
 
     def jacobians(self, zs: np.ndarray, us: np.ndarray):
         """``A [N, 6, 6]``, ``B [N, 6, 2]`` of the discrete step at ``zs: [N, 6]``, ``us: [N, 2]``."""
@@ -170,11 +171,17 @@ class PlanarModel:
         x, vx, y, vy, th, om = (float(v) for v in z0)
         zs = [(x, vx, y, vy, th, om)]
         us = []
-        # One affine term per step: u_old + alpha k - K z_old, then + K z.
-        off = (us_old + alpha * k - np.einsum("nij,nj->ni", K, zs_old[:-1])).tolist()
-        for (K1, K2), (o1, o2) in zip(K.tolist(), off):
-            u1 = o1 + K1[0] * x + K1[1] * vx + K1[2] * y + K1[3] * vy + K1[4] * th + K1[5] * om
-            u2 = o2 + K2[0] * x + K2[1] * vx + K2[2] * y + K2[3] * vy + K2[4] * th + K2[5] * om
+        # u = (u_old - K z_old) + alpha k + K z.  The line search calls this with the
+        # same K, k for several alphas: convert them to Python lists once.
+        memo = self._memo
+        if memo is None or memo[0] is not K or memo[1] is not k or memo[2] is not zs_old \
+                or memo[3] is not us_old:
+            base = (us_old - np.einsum("nij,nj->ni", K, zs_old[:-1])).tolist()
+            memo = self._memo = (K, k, zs_old, us_old, K.tolist(), base, k.tolist())
+        _, _, _, _, Kl, base, kl = memo
+        for (K1, K2), (b1, b2), (k1, k2) in zip(Kl, base, kl):
+            u1 = b1 + alpha * k1 + K1[0] * x + K1[1] * vx + K1[2] * y + K1[3] * vy + K1[4] * th + K1[5] * om
+            u2 = b2 + alpha * k2 + K2[0] * x + K2[1] * vx + K2[2] * y + K2[3] * vy + K2[4] * th + K2[5] * om
             u1 = lo if u1 < lo else (hi if u1 > hi else u1)
             u2 = lo if u2 < lo else (hi if u2 > hi else u2)
             us.append((u1, u2))

@@ -45,7 +45,7 @@ T_FINAL, STEPS = 10.0, 1000
 WAYPOINT_WEIGHT_MID = (1e4, 0.0, 1e4, 0.0, 1e5, 0.0)
 WAYPOINT_WEIGHT_END = (1e4, 1e4, 1e4, 1e4, 1e5, 1e4)
 # Waypoint-weight scales of the continuation's easier stages before the real cost.
-CONTINUATION = (0.01,)
+CONTINUATION = ((0.01, 10.0),)
 STAGE_MAX_ITER = 25
 # The plan's discretization: RK4 of the analytic model over one control period.  The
 # seeds' Euler step is not flyable exactly: its position lags a zero-order-hold
@@ -86,7 +86,7 @@ def _nominal(name: str, dt: float) -> np.ndarray:
     return z
 
 
-def problem(name: str, *, scale: float = 1.0, method: str = METHOD):
+def problem(name: str, *, scale: float = 1.0, method: str = METHOD, attitude_weight: float | None = None):
     """The optimal control problem of ``name``: ``(model, cost, z0, us_init, waypoints)``.
 
     ``scale`` multiplies the waypoint weights (the continuation's easier stages).
@@ -98,7 +98,10 @@ def problem(name: str, *, scale: float = 1.0, method: str = METHOD):
     w1 = scale * np.array(WAYPOINT_WEIGHT_MID)
     w2 = scale * np.array(WAYPOINT_WEIGHT_END)
     waypoints = [Waypoint(wp1[0], wp1[1], w1), Waypoint(wp2[0], wp2[1], w2)]
-    cost = waypoint_cost(STEPS, p.dt, waypoints, running_state_weight=RUNNING_STATE_WEIGHT,
+    w_run = np.array(RUNNING_STATE_WEIGHT)
+    if attitude_weight is not None:
+        w_run[4] = attitude_weight
+    cost = waypoint_cost(STEPS, p.dt, waypoints, running_state_weight=w_run,
                          control_weight=[CONTROL_WEIGHT] * 2, u_nominal=np.full(2, p.hover_thrust),
                          z_nominal=_nominal(name, p.dt))
     us_init = np.full((STEPS, 2), p.hover_thrust)
@@ -111,7 +114,8 @@ def solve(name: str, *, method: str = METHOD, continuation=CONTINUATION,
     from controllers.ilqr import ilqr_continuation
 
     model, cost, z0, us_init, _ = problem(name, method=method)
-    costs = [problem(name, scale=s, method=method)[1] for s in continuation] + [cost]
+    costs = [problem(name, scale=s[0], attitude_weight=s[1], method=method)[1] if isinstance(s, tuple)
+             else problem(name, scale=s, method=method)[1] for s in continuation] + [cost]
     return ilqr_continuation(model, costs, z0, us_init, stage_max_iter=stage_max_iter, **options)
 
 
