@@ -215,6 +215,7 @@ def backward_pass(A, B, Q, q, R, r, QN, qN, *, S=None, c=None, reg: float = 0.0,
     Pas[N] = Pa
     sqrt = math.sqrt
     Linv = np.zeros((2, 2))
+    boxed = []  # (n, clamped1, clamped2, k1, k2) of the stages where the box QP was active
     for n in range(N - 1, -1, -1):
         H = Wa[n] + ABat[n] @ (Pa @ ABa[n])
         Hs[n] = H
@@ -245,9 +246,7 @@ def backward_pass(A, B, Q, q, R, r, QN, qN, *, S=None, c=None, reg: float = 0.0,
             Pa = H[:iu, :iu] - M.T @ M
         else:
             k1, k2, c1, c2 = _box_qp2(h11, h12, h22, g1, g2, lo1, lo2, hi1, hi2)
-            clamped[n] = (c1, c2)
-            done[n] = True
-            k[n] = (k1, k2)
+            boxed.append((n, c1, c2, k1, k2))
             Quz = H[iu:, :nx]
             Pa = H[:iu, :iu].copy()
             if not c1 and not c2:
@@ -259,11 +258,17 @@ def backward_pass(A, B, Q, q, R, r, QN, qN, *, S=None, c=None, reg: float = 0.0,
                 i, hii = (1, h22) if c1 else (0, h11)
                 m = Quz[i] / sqrt(hii)
                 K[n, i] = m / -sqrt(hii)
-                Pa[:nx, :nx] -= np.outer(m, m)
+                Pa[:nx, :nx] -= m[:, None] * m
             pz = H[:nx, ia] + k1 * Quz[0] + k2 * Quz[1]
             Pa[:nx, ia] = pz
             Pa[ia, :nx] = pz
         Pas[n] = Pa
+    if boxed:
+        rows = np.array(boxed)
+        idx = rows[:, 0].astype(int)
+        done[idx] = True
+        clamped[idx] = rows[:, 1:3].astype(bool)
+        k[idx] = rows[:, 3:5]
     Pas = np.array(Pas)
     P = np.ascontiguousarray(Pas[:, :nx, :nx])
     p = np.ascontiguousarray(Pas[:, :nx, ia])
