@@ -100,6 +100,8 @@ class NLMPCOptions:
         qp_eps_abs: ProxSuite's tolerance in the first solve.
         step_qp_eps_abs: ProxSuite's tolerance at the later steps.
         step_prestabilize: pre-stabilise the later steps' OCPs too.
+        step_proximal: the proximal weight at the later steps: damps the Gauss-Newton
+            zigzag so that a re-solve moves the plan only as far as the new state needs.
         backend: the SQP's QP form, ``"sparse"`` (stacked) or ``"condensed"``.
         proximal: weight [1/N^2] of a proximal term ``rho/2 |du|^2`` on the thrust step
             (Levenberg-Marquardt damping, passed through the SQP's Hessian hook): the
@@ -127,6 +129,7 @@ class NLMPCOptions:
     qp_eps_abs: float = 1e-6
     step_qp_eps_abs: float = 1e-4
     step_prestabilize: bool = True
+    step_proximal: float = 0.1
     backend: str = "condensed"
     prestabilize: bool = True
     proximal: float = 0.0
@@ -391,7 +394,8 @@ class ChardonnayNLMPC:
                 xr, ur, sig = self._x_ref, self._u_ref, self._sigma
             res, xs, us, sg = self._solve(z, xr, ur, sig, self.options.iterations,
                                           eps=self.options.step_qp_eps_abs,
-                                          prestabilize=self.options.step_prestabilize)
+                                          prestabilize=self.options.step_prestabilize,
+                                          proximal=self.options.step_proximal)
             iters = res.iterations
             if res.status in (SQPStatus.QP_FAILED, SQPStatus.INFEASIBLE,
                               SQPStatus.LINE_SEARCH_FAILED) or not np.all(np.isfinite(us)):
