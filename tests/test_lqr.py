@@ -179,3 +179,12 @@ def test_sweep_lqr_hover_script_smoke(tmp_path):
     table = _script("sweep_lqr_hover").main(["--quick", "--out", str(tmp_path)])
     assert table[0]["seeds"] == 2 and table[0]["diverged"] == 0 and table[0]["worst_m"] <= 0.40
     assert (tmp_path / "sweep_lqr_hover.csv").exists()
+
+
+@pytest.mark.xfail(strict=True, reason="issue 3 target not met with the mass 20 % light: 5 of 100 seeds "
+                   "exceed 0.40 m (seed 60: 0.53 m); docs/lqr.md, 'Left open'")
+def test_hover_light_plant_worst_seed_of_the_sweep():
+    from quadsim.scenarios.lqr import worst_distance_after_kicks
+
+    traj = quadsim.simulate("lqr_hover", plant="mujoco", disturbance=True, mismatch={"mass": 0.8}, seed=60)
+    assert worst_distance_after_kicks(traj, 0.9) <= 0.40

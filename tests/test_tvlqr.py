@@ -124,7 +124,7 @@ def test_circle_recovers_from_kicks(circle_runs):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 3 target not met: the worst kicks need > 1 s to get "
-                   "back within 5 cm (docs/lqr.md, 'What is not met')")
+                   "back within 5 cm (docs/lqr.md, 'Left open')")
 def test_circle_back_within_5cm_within_1s_of_every_kick(circle_runs):
     sc, runs = circle_runs
     rec = np.concatenate([recovery_times(t) for t in runs["kicks"]])
