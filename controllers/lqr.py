@@ -302,8 +302,8 @@ class LQRController:
         error_limit, allocation, tilt_schedule: see :func:`lqr_control`.
         integral_limit: bound on each integral state [m s].
 
-    ``info`` holds, per call, ``saturated`` (1 when the allocation changed the
-    linear command) and the integral states.
+    ``info`` holds, per call, ``saturated`` (1 when a rotor is at a bound, i.e. the
+    linear law is not applied) and the integral states.
     """
 
     def __init__(self, p: PlanarParams, K, z_ref=None, u_ref=None, *, Ki=None, integral_idx=(),
