@@ -123,9 +123,9 @@ def bench_ipopt(name: str, repeats: int, *, max_iter: int = 3000, continuation: 
     model, cost, z0, us_init, wps = S.problem(name)
     p = model.params
     N = cost.N
-    scales = (tuple(S.CONTINUATION) if continuation else ()) + (1.0,)
+    costs = S.stage_costs(name) if continuation else [cost]
     t_build = time.perf_counter()
-    solvers = [_ipopt_solver(model, S.problem(name, scale=s)[1], z0, max_iter) for s in scales]
+    solvers = [_ipopt_solver(model, c, z0, max_iter) for c in costs]
     t_build = time.perf_counter() - t_build
     nz = 6 * (N + 1)
     lbx = np.concatenate([np.full(nz, -np.inf), np.full(2 * N, p.u_min)])

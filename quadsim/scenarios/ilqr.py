@@ -38,13 +38,15 @@ from ..metrics import waypoint_errors
 from ..params import get_params
 from .base import Criterion, Scenario
 
-__all__ = ["TASKS", "problem", "plan", "tracking", "build", "TRACKING_Q", "TRACKING_R"]
+__all__ = ["TASKS", "problem", "stage_costs", "solve", "plan", "tracking", "replanning_controller",
+           "build", "plot_plan", "script_main", "TRACKING_Q", "TRACKING_R"]
 
 T_FINAL, STEPS = 10.0, 1000
 # Diagonal weights on [x, vx, y, vy, theta, omega] at t = 5 s (velocities free) and at T.
 WAYPOINT_WEIGHT_MID = (1e4, 0.0, 1e4, 0.0, 1e5, 0.0)
 WAYPOINT_WEIGHT_END = (1e4, 1e4, 1e4, 1e4, 1e5, 1e4)
-# Waypoint-weight scales of the continuation's easier stages before the real cost.
+# The continuation's easier stages before the real cost: (waypoint-weight scale,
+# running weight on the nominal attitude); see docs/ilqr.md for the measurements.
 CONTINUATION = ((0.01, 10.0),)
 STAGE_MAX_ITER = 25
 # The plan's discretization: RK4 of the analytic model over one control period.  The
@@ -108,14 +110,26 @@ def problem(name: str, *, scale: float = 1.0, method: str = METHOD, attitude_wei
     return PlanarModel(p, method), cost, np.zeros(6), us_init, waypoints
 
 
+def stage_costs(name: str, *, method: str = METHOD, continuation=CONTINUATION) -> list:
+    """The continuation's costs, the task's own last.
+
+    Each ``continuation`` entry is a waypoint-weight scale, or ``(scale,
+    attitude_weight)`` to also change the running weight on the nominal attitude.
+    """
+    out = []
+    for stage in continuation:
+        scale, att = stage if isinstance(stage, tuple) else (stage, None)
+        out.append(problem(name, scale=scale, attitude_weight=att, method=method)[1])
+    return out + [problem(name, method=method)[1]]
+
+
 def solve(name: str, *, method: str = METHOD, continuation=CONTINUATION,
           stage_max_iter: int = STAGE_MAX_ITER, **options):
     """Solve the problem of ``name`` afresh (no cache): an :class:`controllers.ilqr.ILQRResult`."""
     from controllers.ilqr import ilqr_continuation
 
     model, cost, z0, us_init, _ = problem(name, method=method)
-    costs = [problem(name, scale=s[0], attitude_weight=s[1], method=method)[1] if isinstance(s, tuple)
-             else problem(name, scale=s, method=method)[1] for s in continuation] + [cost]
+    costs = stage_costs(name, method=method, continuation=continuation)
     return ilqr_continuation(model, costs, z0, us_init, stage_max_iter=stage_max_iter, **options)
 
 
