@@ -299,7 +299,8 @@ class LQRController:
         p: model parameters.
         K: ``[2, 6]`` state gain; Ki: ``[2, m]`` integral gain on ``z[integral_idx] - z*``.
         z_ref: ``[6]``; u_ref: ``[2]``.
-        error_limit, allocation, tilt_schedule: see :func:`lqr_control`.
+        error_limit, allocation, tilt_schedule, tilt_limit, rate_limit, torque_weight:
+            the saturation handling of :func:`lqr_control`.
         integral_limit: bound on each integral state [m s].
 
     ``info`` holds, per call, ``saturated`` (1 when a rotor is at a bound, i.e. the
