@@ -235,6 +235,10 @@ def ilqr(model, cost, z0, us_init, *, max_iter: int = 300, rtol: float = 1e-4, g
     t0 = time.perf_counter()
     lo, hi = model.u_min, model.u_max
     us = np.clip(np.asarray(us_init, float), lo, hi)
+    if us.shape != cost.u_ref.shape:
+        raise ValueError(f"us_init must have shape {cost.u_ref.shape} (the cost's [N, nu]), got {us.shape}")
+    if not np.all(np.isfinite(us)):
+        raise ValueError("us_init must be finite")
     us_init = us.copy()
     zs = model.rollout(z0, us)
     zs_init = zs.copy()
@@ -301,7 +305,9 @@ def ilqr(model, cost, z0, us_init, *, max_iter: int = 300, rtol: float = 1e-4, g
             if reg > reg_max:
                 status = Status.LINE_SEARCH_FAILED
                 break
-    return ILQRResult(status=status, zs=zs, us=us, K=bp.K, k=bp.k, cost=J, costs=np.array(costs),
+    K = np.zeros(us.shape + (zs.shape[1],)) if bp is None else bp.K
+    k = np.zeros_like(us) if bp is None else bp.k
+    return ILQRResult(status=status, zs=zs, us=us, K=K, k=k, cost=J, costs=np.array(costs),
                       iterations=it, solve_time=time.perf_counter() - t0, log=tuple(log),
                       zs_init=zs_init, us_init=us_init, stage_iterations=(it,))
 

@@ -251,3 +251,13 @@ def test_disturbance_study_script_smoke(tmp_path, plans):
     # re-planning lands the t = 5 s waypoint closer on these seeds
     assert rp["t5_position"]["max"] < tv["t5_position"]["max"]
     assert (tmp_path / "disturbance_study.png").exists()
+
+
+def test_bad_initial_guess_is_rejected_with_the_expected_shape():
+    from quadsim.scenarios import ilqr as S
+
+    model, cost, z0, us0, _ = S.problem("ilqr_vertical")
+    with pytest.raises(ValueError, match=r"shape \(1000, 2\)"):
+        ilqr(model, cost, z0, us0[:-1])
+    res = ilqr(model, cost, z0, us0, max_iter=0)
+    assert res.status is Status.MAX_ITERATIONS and res.iterations == 0 and len(res.costs) == 1
