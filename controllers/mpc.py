@@ -16,6 +16,13 @@ feasible after any push; ``rho`` is far above its multiplier.  Two modes:
 * ``"converged"``: SQP iterations with the filter line search until the KKT
   tolerances hold (or ``max_iter``).
 
+Offset-free: the model's thrust gain ``kappa`` (thrust acceleration
+``kappa (u1 + u2) / m``; a mass error is ``kappa != 1``) is estimated from the
+one-step velocity residual ``r = v_i - F_kappa(z_{i-1}, u_{i-1})_v`` by a damped
+Gauss-Newton step ``kappa += beta (s'r) / (s's + eps)``, ``s = dF_v/dkappa``;
+residuals above a gate (kicks) are skipped.  A constant additive disturbance
+would be wrong here: the thrust direction turns with the loop.
+
 Warm start: the previous solution shifted by one stage, its last control
 repeated and its last state propagated by the model; the first call starts
 from the reference window with ``z_0 = x``.  A QP that fails is reported in
@@ -71,8 +78,9 @@ class MPCConfig:
         track_controls: weight ``u - u_ref`` (else ``u - u_hover``).
         qp_eps_abs: ProxSuite tolerance.
         tol_stationarity: KKT tolerance of the converged mode.
-        soft_quadratic: ``eps`` of the slacks' ``eps/2 s^2`` (with only the linear
-            penalty ProxSuite needs ~40x more iterations: docs/sqp_mpc.md).
+        soft_quadratic: ``eps`` of the slacks' ``eps/2 s^2``.
+        observer_gain: gain ``beta`` of the thrust-gain estimate (None: off).
+        observer_gate: residuals [m/s] larger than this (a kick) are not used.
     """
 
     N: int = 50
@@ -88,6 +96,8 @@ class MPCConfig:
     qp_eps_abs: float = 1e-7
     tol_stationarity: float = 1e-5
     soft_quadratic: float = 1.0
+    observer_gain: float | None = 0.3
+    observer_gate: float = 0.2
 
     def __post_init__(self):
         if self.mode not in ("rti", "converged"):
@@ -113,7 +123,17 @@ class MPC:
         T = len(self.z_ref) - 1
         self.u_ref = (np.full((T, 2), params.hover_thrust) if u_ref is None else np.asarray(u_ref, float))
         N = cfg.N
-        self.dynamics, self.jacobians = planar_model(params, cfg.method)
+        self.kappa = 1.0
+        self._pm = params
+        self._last = None           # (z, u) of the previous call, for the residual
+
+        def dynamics(z, u, k):
+            return planar.discrete_step(z, u, self._pm, cfg.method)
+
+        def jacobians(z, u, k):
+            return planar.jacobians(z, u, self._pm, cfg.method)
+
+        self.dynamics, self.jacobians = dynamics, jacobians
         Qd = np.asarray(cfg.Q, float)
         self._Q = np.tile(Qd, (N + 1, 1))
         self._Q[N] *= cfg.QN_factor
@@ -141,6 +161,23 @@ class MPC:
     def reset(self):
         self._prev = None
         self.plan = None
+        self.kappa = 1.0
+        self._pm = self.p
+        self._last = None
+
+    def _update_kappa(self, z):
+        zl, ul = self._last
+        eps = 1e-3
+        f0 = planar.discrete_step(zl, ul, self._pm, self.cfg.method)
+        f1 = planar.discrete_step(zl, ul, self.p.replace(mass=self.p.mass / (self.kappa + eps)), self.cfg.method)
+        iv = [1, 3]
+        r = (z - f0)[iv]
+        if np.max(np.abs(r)) > self.cfg.observer_gate:
+            return
+        sens = (f1 - f0)[iv] / eps
+        self.kappa += self.cfg.observer_gain * float(sens @ r) / float(sens @ sens + 1e-4)
+        self.kappa = float(np.clip(self.kappa, 0.5, 1.5))
+        self._pm = self.p.replace(mass=self.p.mass / self.kappa)
 
     def _window(self, i: int):
         N = self.cfg.N
@@ -156,6 +193,8 @@ class MPC:
         zr, ur = self._window(int(i))
         if not np.all(np.isfinite(z)):
             z = zr[0].copy()
+        if cfg.observer_gain is not None and self._last is not None:
+            self._update_kappa(z)
         uref = ur if cfg.track_controls else np.full_like(ur, p.hover_thrust)
         cost = QuadraticCost(Q=self._Q, zref=zr, R=self._R, uref=uref)
         ocp = OCP(self.dynamics, self.jacobians, cost, x0=z, u_lo=p.u_min, u_hi=p.u_max,
@@ -177,6 +216,7 @@ class MPC:
             self.plan = zg
             self._prev = (np.vstack([zg[1:], zg[-1:]]), np.vstack([ug[1:], ug[-1:]]), None)
         u = np.clip(u, p.u_min, p.u_max)
+        self._last = (z.copy(), u.copy())
         self.info = {
             "solve_time": time.perf_counter() - t0,
             "iterations": float(res.iterations),
@@ -184,5 +224,7 @@ class MPC:
             "qp_iterations": float(sum(e.qp_iterations for e in res.log)),
             "qp_time": res.qp_time,
             "converged": float(res.status is SQPStatus.CONVERGED),
+            "elastic_fallbacks": float(self.solver.elastic_fallbacks),
+            "kappa": self.kappa,
         }
         return u

@@ -62,10 +62,11 @@ MPC_DESIGN = dict(
     period=50,                # steps per loop (2 s)
     ramp=25,                  # steps of rate ramp-up
     radius=1.0,
+    floor=0.3,                # [m] bottom of the loops once the ramp is over
     Q=(20.0, 1.0, 20.0, 1.0, 5.0, 0.2),   # MPC tracking weights on the state error
     R=0.05,                               # on u - u_plan
     QN_factor=5.0,
-    y_penalty=200.0,                      # exact L1 penalty on y < 0 [per m]
+    y_penalty=1000.0,                     # exact L1 penalty on y < 0 [per m]
 )
 
 
@@ -78,7 +79,8 @@ def _plan_options():
                       tol_complementarity=1e-6)
 
 
-def loop_guide(N: int, radius: float = 1.0, *, loops: int = 1, ramp: int | None = None) -> np.ndarray:
+def loop_guide(N: int, radius: float = 1.0, *, loops: int = 1, ramp: int | None = None,
+               floor: float = 0.0) -> np.ndarray:
     """``[N + 1, 6]`` guide circle ``x = R sin phi, y = R (1 - cos phi), theta = phi``.
 
     One loop: ``phi`` a quintic from 0 to 2 pi (rest to rest).  Several loops:
@@ -96,6 +98,11 @@ def loop_guide(N: int, radius: float = 1.0, *, loops: int = 1, ramp: int | None 
     zr = np.zeros((N + 1, 6))
     zr[:, 0] = radius * np.sin(phi)
     zr[:, 2] = radius * (1 - np.cos(phi))
+    if floor:
+        # lift the bottom of the loop to ``floor`` during the ramp (a push near the
+        # ground must not take the drone below y = 0)
+        ramp_steps = max(ramp or 1, 1)
+        zr[:, 2] += floor * np.minimum(t / ramp_steps, 1.0)
     zr[:, 4] = phi
     return zr
 
@@ -180,7 +187,7 @@ def repeating_loop(p, *, design=None):
     steps = d["loops"] * d["period"]
     total = steps + d["N"]
     loops_total = d["loops"] * total / steps
-    zr = loop_guide(total, d["radius"], loops=loops_total, ramp=d["ramp"])
+    zr = loop_guide(total, d["radius"], loops=loops_total, ramp=d["ramp"], floor=d["floor"])
     res = design_loop(p, design={"steps": total}, zref=zr, terminal=False)
     return res.z, res.u
 
