@@ -30,7 +30,10 @@ line search failing with ``reg > reg_max``.
 
 The model's forward rollout and closed-loop forward pass are written with
 Python scalars (for ``N = 1000`` with 6 states, per-step numpy calls would
-cost more than the arithmetic); the Jacobians are batched numpy.
+cost more than the arithmetic); the Jacobians are batched numpy.  With numba
+installed (the optional ``fast`` extra) the rollout and the backward pass run
+as compiled loops with the same arithmetic (``QUADSIM_NO_NUMBA=1`` turns them
+off); the tests check both paths against plain references.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ from quadsim.params import PlanarParams
 from quadsim.planar import jacobians as planar_jacobians
 
 from .riccati import NotPositiveDefinite, backward_pass
+from .riccati import _nb  # numba, or None (the optional ``fast`` extra)
 
 __all__ = ["Status", "IterationRecord", "ILQRResult", "PlanarModel", "ilqr", "ilqr_continuation",
            "tracking_gains", "ReplanningTracker",
@@ -137,17 +141,20 @@ class PlanarModel:
     Args:
         params: the model's :class:`~quadsim.params.PlanarParams`.
         method: ``"euler"`` (the seeds' discretization, default) or ``"rk4"``.
+        compiled: run the forward rollouts as a numba kernel when numba is
+            installed (same arithmetic as the Python loop); False forces Python.
     """
 
     nx, nu = 6, 2
 
-    def __init__(self, params: PlanarParams, method: str = "euler"):
+    def __init__(self, params: PlanarParams, method: str = "euler", *, compiled: bool = True):
         if method not in ("euler", "rk4"):
             raise ValueError(f"unknown integrator {method!r}; valid: ['euler', 'rk4']")
         self.params = params
         self.method = method
         self.u_min, self.u_max = float(params.u_min), float(params.u_max)
-        self._memo = None  # (K, k, zs_old, us_old) of the last forward pass, as lists
+        self._memo = None  # (K, k, zs_old, us_old) of the last forward pass, prepared
+        self.compiled = compiled
 
     def jacobians(self, zs: np.ndarray, us: np.ndarray):
         """``A [N, 6, 6]``, ``B [N, 6, 2]`` of the discrete step at ``zs: [N, 6]``, ``us: [N, 2]``."""
@@ -168,17 +175,23 @@ class PlanarModel:
         lo, hi = (self.u_min, self.u_max) if clip else (-math.inf, math.inf)
         sin, cos = math.sin, math.cos
         rk4 = self.method == "rk4"
-        x, vx, y, vy, th, om = (float(v) for v in z0)
-        zs = [(x, vx, y, vy, th, om)]
-        us = []
         # u = (u_old - K z_old) + alpha k + K z.  The line search calls this with the
-        # same K, k for several alphas: convert them to Python lists once.
+        # same K, k for several alphas: prepare them once.
         memo = self._memo
         if memo is None or memo[0] is not K or memo[1] is not k or memo[2] is not zs_old \
                 or memo[3] is not us_old:
-            base = (us_old - np.einsum("nij,nj->ni", K, zs_old[:-1])).tolist()
-            memo = self._memo = (K, k, zs_old, us_old, K.tolist(), base, k.tolist())
+            base = us_old - np.einsum("nij,nj->ni", K, zs_old[:-1])
+            memo = self._memo = (K, k, zs_old, us_old, None, base, None)
+        kernel = _rollout_kernel() if self.compiled else None
+        if kernel is not None:
+            return kernel(np.asarray(z0, float), memo[5], np.ascontiguousarray(k, dtype=float),
+                          np.ascontiguousarray(K, dtype=float), float(alpha), lo, hi, dt, m, g, c_om, rk4)
+        if memo[4] is None:
+            memo = self._memo = (K, k, zs_old, us_old, K.tolist(), memo[5].tolist(), k.tolist())
         _, _, _, _, Kl, base, kl = memo
+        x, vx, y, vy, th, om = (float(v) for v in z0)
+        zs = [(x, vx, y, vy, th, om)]
+        us = []
         for (K1, K2), (b1, b2), (k1, k2) in zip(Kl, base, kl):
             u1 = b1 + alpha * k1 + K1[0] * x + K1[1] * vx + K1[2] * y + K1[3] * vy + K1[4] * th + K1[5] * om
             u2 = b2 + alpha * k2 + K2[0] * x + K2[1] * vx + K2[2] * y + K2[3] * vy + K2[4] * th + K2[5] * om
@@ -210,6 +223,62 @@ class PlanarModel:
                                         vy + dt * (a * cos(th) - g), th + dt * om, om + dt * al)
             zs.append((x, vx, y, vy, th, om))
         return np.array(zs), np.array(us)
+
+
+def _rollout_kernel():
+    """The forward pass as one numba-compiled loop (None without numba)."""
+    return _rollout_compiled if _nb is not None else None
+
+
+if _nb is not None:
+    @_nb.njit(cache=True)
+    def _rollout_compiled(z0, base, k, K, alpha, lo, hi, dt, m, g, c_om, rk4):
+        N = base.shape[0]
+        zs = np.empty((N + 1, 6))
+        us = np.empty((N, 2))
+        x, vx, y, vy, th, om = z0[0], z0[1], z0[2], z0[3], z0[4], z0[5]
+        zs[0] = z0
+        h, h6 = 0.5 * dt, dt / 6.0
+        for n in range(N):
+            u1 = base[n, 0] + alpha * k[n, 0] + (K[n, 0, 0] * x + K[n, 0, 1] * vx + K[n, 0, 2] * y
+                                                 + K[n, 0, 3] * vy + K[n, 0, 4] * th + K[n, 0, 5] * om)
+            u2 = base[n, 1] + alpha * k[n, 1] + (K[n, 1, 0] * x + K[n, 1, 1] * vx + K[n, 1, 2] * y
+                                                 + K[n, 1, 3] * vy + K[n, 1, 4] * th + K[n, 1, 5] * om)
+            u1 = lo if u1 < lo else (hi if u1 > hi else u1)
+            u2 = lo if u2 < lo else (hi if u2 > hi else u2)
+            us[n, 0] = u1
+            us[n, 1] = u2
+            a = (u1 + u2) / m
+            al = c_om * (u1 - u2)
+            if rk4:
+                ax1, ay1 = -a * np.sin(th), a * np.cos(th) - g
+                th2, vx2, vy2 = th + h * om, vx + h * ax1, vy + h * ay1
+                om2 = om + h * al
+                ax2, ay2 = -a * np.sin(th2), a * np.cos(th2) - g
+                th3, vx3, vy3 = th + h * om2, vx + h * ax2, vy + h * ay2
+                om3 = om2
+                ax3, ay3 = -a * np.sin(th3), a * np.cos(th3) - g
+                th4, vx4, vy4 = th + dt * om3, vx + dt * ax3, vy + dt * ay3
+                om4 = om + dt * al
+                ax4, ay4 = -a * np.sin(th4), a * np.cos(th4) - g
+                x += h6 * (vx + 2.0 * vx2 + 2.0 * vx3 + vx4)
+                y += h6 * (vy + 2.0 * vy2 + 2.0 * vy3 + vy4)
+                th += h6 * (om + 2.0 * om2 + 2.0 * om3 + om4)
+                vx += h6 * (ax1 + 2.0 * ax2 + 2.0 * ax3 + ax4)
+                vy += h6 * (ay1 + 2.0 * ay2 + 2.0 * ay3 + ay4)
+                om += dt * al
+            else:
+                x, vx, y, vy, th, om = (x + dt * vx, vx - dt * a * np.sin(th), y + dt * vy,
+                                        vy + dt * (a * np.cos(th) - g), th + dt * om, om + dt * al)
+            zs[n + 1, 0] = x
+            zs[n + 1, 1] = vx
+            zs[n + 1, 2] = y
+            zs[n + 1, 3] = vy
+            zs[n + 1, 4] = th
+            zs[n + 1, 5] = om
+        return zs, us
+
+
 
 
 def ilqr(model, cost, z0, us_init, *, max_iter: int = 300, rtol: float = 1e-4, gtol: float = 1e-5,

@@ -147,7 +147,7 @@ def _as_stack(X, N, shape):
 
 
 def backward_pass(A, B, Q, q, R, r, QN, qN, *, S=None, c=None, reg: float = 0.0,
-                  du_lo=None, du_hi=None) -> BackwardPassResult:
+                  du_lo=None, du_hi=None, compiled: bool = True) -> BackwardPassResult:
     """Backward Riccati recursion with affine terms and optional control bounds.
 
     Args:
@@ -158,6 +158,8 @@ def backward_pass(A, B, Q, q, R, r, QN, qN, *, S=None, c=None, reg: float = 0.0,
         c: ``[N, nx]`` dynamics offsets (default zero).
         reg: added to the diagonal of ``Q_uu``.
         du_lo, du_hi: ``[N, nu]`` bounds on ``du`` (both or neither).
+        compiled: use the numba kernel when numba is installed (``nu = 2``);
+            False forces the numpy implementation.
 
     Raises:
         NotPositiveDefinite: when ``Q_uu + reg I`` is not positive definite.
@@ -171,6 +173,9 @@ def backward_pass(A, B, Q, q, R, r, QN, qN, *, S=None, c=None, reg: float = 0.0,
     bounded = du_lo is not None
     if bounded != (du_hi is not None):
         raise ValueError("give both du_lo and du_hi, or neither")
+    kernel = _compiled_kernel() if compiled else None
+    if kernel is not None:
+        return _backward_pass_compiled(kernel, A, B, Q, q, R, r, QN, qN, S, c, reg, du_lo, du_hi)
     # Augmented coordinates xi = [dz, 1, du] (na = nx + 1 + nu): the affine terms ride
     # along as the "1" state, so one product H = W + ABa' Pa ABa per stage gives
     # Q_zz, Q_z, Q_uz, Q_u and Q_uu together, and one Schur complement updates P and p.
@@ -340,3 +345,199 @@ def backward_pass_reference(A, B, Q, q, R, r, QN, qN, *, S=None, c=None, reg: fl
         d1 += float(kn @ Qu)
         d2 += float(0.5 * kn @ Quu @ kn)
     return BackwardPassResult(K=K, k=k, P=P, p=p, expected_decrease=(d1, d2), clamped=clamped)
+
+
+# --- Optional compiled kernel -------------------------------------------------------
+# With numba installed (the ``fast`` extra) the nu = 2 recursion runs as one compiled
+# loop: the same arithmetic as backward_pass_reference, about 1.5 Mflop for N = 1000,
+# a fraction of a millisecond instead of ~10 ms of numpy calls.  QUADSIM_NO_NUMBA=1
+# forces the numpy path (the tests compare both against the reference).
+import os as _os
+
+try:
+    if _os.environ.get("QUADSIM_NO_NUMBA"):
+        raise ImportError("disabled by QUADSIM_NO_NUMBA")
+    import numba as _nb
+except ImportError:  # pragma: no cover - depends on the environment
+    _nb = None
+
+
+def _compiled_kernel():
+    """The numba kernel, or None without numba (module-level so numba can cache it on disk)."""
+    return _kernel_compiled if _nb is not None else None
+
+
+if _nb is not None:
+    @_nb.njit(cache=True)
+    def _box2_compiled(h11, h12, h22, g1, g2, lo1, lo2, hi1, hi2):
+        det = h11 * h22 - h12 * h12
+        x1 = (h12 * g2 - h22 * g1) / det
+        x2 = (h12 * g1 - h11 * g2) / det
+        if lo1 <= x1 <= hi1 and lo2 <= x2 <= hi2:
+            return x1, x2, False, False
+        bf, b1x, b2x = np.inf, 0.0, 0.0
+        for j in range(2):
+            b1 = lo1 if j == 0 else hi1
+            y2 = min(max(-(g2 + h12 * b1) / h22, lo2), hi2)
+            f = 0.5 * h11 * b1 * b1 + h12 * b1 * y2 + 0.5 * h22 * y2 * y2 + g1 * b1 + g2 * y2
+            if f < bf:
+                bf, b1x, b2x = f, b1, y2
+        for j in range(2):
+            b2 = lo2 if j == 0 else hi2
+            y1 = min(max(-(g1 + h12 * b2) / h11, lo1), hi1)
+            f = 0.5 * h11 * y1 * y1 + h12 * y1 * b2 + 0.5 * h22 * b2 * b2 + g1 * y1 + g2 * b2
+            if f < bf:
+                bf, b1x, b2x = f, y1, b2
+        x1, x2 = b1x, b2x
+        gr1 = h11 * x1 + h12 * x2 + g1
+        gr2 = h12 * x1 + h22 * x2 + g2
+        tol = 1e-12
+        c1 = (x1 <= lo1 + tol and gr1 > 0.0) or (x1 >= hi1 - tol and gr1 < 0.0)
+        c2 = (x2 <= lo2 + tol and gr2 > 0.0) or (x2 >= hi2 - tol and gr2 < 0.0)
+        return x1, x2, c1, c2
+
+    @_nb.njit(cache=True)
+    def _kernel_compiled(A, B, Q, q, R, r, QN, qN, S, c, reg, lo, hi, bounded, K, k, P, p, clamped):
+        N, nx = A.shape[0], A.shape[1]
+        P[N] = QN
+        p[N] = qN
+        PA = np.empty((nx, nx))
+        PB = np.empty((nx, 2))
+        pn = np.empty(nx)
+        Qzz = np.empty((nx, nx))
+        Quz = np.empty((2, nx))
+        Qz = np.empty(nx)
+        d1 = 0.0
+        d2 = 0.0
+        for n in range(N - 1, -1, -1):
+            Pn = P[n + 1]
+            An = A[n]
+            Bn = B[n]
+            for i in range(nx):
+                s_ = p[n + 1, i]
+                for j in range(nx):
+                    s_ += Pn[i, j] * c[n, j]
+                pn[i] = s_
+                for j in range(nx):
+                    s_ = 0.0
+                    for m in range(nx):
+                        s_ += Pn[i, m] * An[m, j]
+                    PA[i, j] = s_
+                for j in range(2):
+                    s_ = 0.0
+                    for m in range(nx):
+                        s_ += Pn[i, m] * Bn[m, j]
+                    PB[i, j] = s_
+            for i in range(nx):
+                for j in range(nx):
+                    s_ = Q[n, i, j]
+                    for m in range(nx):
+                        s_ += An[m, i] * PA[m, j]
+                    Qzz[i, j] = s_
+                s_ = q[n, i]
+                for m in range(nx):
+                    s_ += An[m, i] * pn[m]
+                Qz[i] = s_
+            for i in range(2):
+                for j in range(nx):
+                    s_ = S[n, i, j]
+                    for m in range(nx):
+                        s_ += Bn[m, i] * PA[m, j]
+                    Quz[i, j] = s_
+            h = np.empty((2, 2))
+            g = np.empty(2)
+            for i in range(2):
+                for j in range(2):
+                    s_ = R[n, i, j]
+                    for m in range(nx):
+                        s_ += Bn[m, i] * PB[m, j]
+                    h[i, j] = s_
+                h[i, i] += reg
+                s_ = r[n, i]
+                for m in range(nx):
+                    s_ += Bn[m, i] * pn[m]
+                g[i] = s_
+            h11, h12, h22 = h[0, 0], h[0, 1], h[1, 1]
+            if not h11 > 0.0:
+                return n, d1, d2
+            l11 = np.sqrt(h11)
+            l21 = h12 / l11
+            s22 = h22 - l21 * l21
+            if not s22 > 0.0:
+                return n, d1, d2
+            if bounded:
+                k1, k2, c1, c2 = _box2_compiled(h11, h12, h22, g[0], g[1], lo[n, 0], lo[n, 1], hi[n, 0], hi[n, 1])
+            else:
+                det = h11 * h22 - h12 * h12
+                k1 = (h12 * g[1] - h22 * g[0]) / det
+                k2 = (h12 * g[0] - h11 * g[1]) / det
+                c1 = False
+                c2 = False
+            clamped[n, 0] = c1
+            clamped[n, 1] = c2
+            k[n, 0] = k1
+            k[n, 1] = k2
+            Kn = K[n]
+            if not c1 and not c2:
+                det = h11 * h22 - h12 * h12
+                for j in range(nx):
+                    Kn[0, j] = -(h22 * Quz[0, j] - h12 * Quz[1, j]) / det
+                    Kn[1, j] = -(h11 * Quz[1, j] - h12 * Quz[0, j]) / det
+            elif c1 and not c2:
+                for j in range(nx):
+                    Kn[0, j] = 0.0
+                    Kn[1, j] = -Quz[1, j] / h22
+            elif c2 and not c1:
+                for j in range(nx):
+                    Kn[0, j] = -Quz[0, j] / h11
+                    Kn[1, j] = 0.0
+            else:
+                for j in range(nx):
+                    Kn[0, j] = 0.0
+                    Kn[1, j] = 0.0
+            # General updates (as the reference): P = Qzz + K'Quu K + K'Quz + Quz'K,
+            # p = Qz + K'Quu k + K'Qu + Quz'k; symmetrized.
+            hk1 = h11 * k1 + h12 * k2 + g[0]
+            hk2 = h12 * k1 + h22 * k2 + g[1]
+            for i in range(nx):
+                a0 = h11 * Kn[0, i] + h12 * Kn[1, i]  # (Quu K)[:, i]
+                a1 = h12 * Kn[0, i] + h22 * Kn[1, i]
+                for j in range(i, nx):
+                    v = (Qzz[i, j] + Kn[0, j] * a0 + Kn[1, j] * a1
+                         + Kn[0, i] * Quz[0, j] + Kn[1, i] * Quz[1, j]
+                         + Quz[0, i] * Kn[0, j] + Quz[1, i] * Kn[1, j])
+                    w = (Qzz[j, i] + Kn[0, i] * (h11 * Kn[0, j] + h12 * Kn[1, j])
+                         + Kn[1, i] * (h12 * Kn[0, j] + h22 * Kn[1, j])
+                         + Kn[0, j] * Quz[0, i] + Kn[1, j] * Quz[1, i]
+                         + Quz[0, j] * Kn[0, i] + Quz[1, j] * Kn[1, i])
+                    P[n, i, j] = 0.5 * (v + w)
+                    P[n, j, i] = 0.5 * (v + w)
+                p[n, i] = Qz[i] + Kn[0, i] * hk1 + Kn[1, i] * hk2 + Quz[0, i] * k1 + Quz[1, i] * k2
+            d1 += k1 * g[0] + k2 * g[1]
+            d2 += 0.5 * (h11 * k1 * k1 + 2.0 * h12 * k1 * k2 + h22 * k2 * k2)
+        return -1, d1, d2
+
+
+
+
+def _backward_pass_compiled(kernel, A, B, Q, q, R, r, QN, qN, S, c, reg, du_lo, du_hi):
+    N, nx, nu = B.shape
+    f = np.ascontiguousarray
+    Sx = np.zeros((N, nu, nx)) if S is None else f(np.asarray(S, float))
+    cx = np.zeros((N, nx)) if c is None else f(np.asarray(c, float))
+    bounded = du_lo is not None
+    lo = f(np.asarray(du_lo, float)) if bounded else np.zeros((N, nu))
+    hi = f(np.asarray(du_hi, float)) if bounded else np.zeros((N, nu))
+    K = np.zeros((N, nu, nx))
+    k = np.zeros((N, nu))
+    P = np.zeros((N + 1, nx, nx))
+    p = np.zeros((N + 1, nx))
+    clamped = np.zeros((N, nu), dtype=np.bool_)
+    stage, d1, d2 = kernel(f(A), f(B), f(np.broadcast_to(Q, (N, nx, nx))), f(_as_stack(q, N, (nx,))),
+                           f(np.broadcast_to(R, (N, nu, nu))), f(_as_stack(r, N, (nu,))),
+                           f(np.asarray(QN, float)), f(np.asarray(qN, float)), Sx, cx, float(reg),
+                           lo, hi, bounded, K, k, P, p, clamped)
+    if stage >= 0:
+        raise NotPositiveDefinite(int(stage))
+    return BackwardPassResult(K=K, k=k, P=P, p=p, expected_decrease=(float(d1), float(d2)),
+                              clamped=clamped)

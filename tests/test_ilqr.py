@@ -111,12 +111,17 @@ def test_linear_system_gain_is_the_dare_lqr_gain():
     assert res.iterations <= 2
 
 
+@pytest.mark.parametrize("compiled", [False, True], ids=["python", "numba"])
 @pytest.mark.parametrize("method", ["euler", "rk4"])
-def test_scalar_rollouts_equal_the_batched_model(method):
+def test_scalar_rollouts_equal_the_batched_model(method, compiled):
+    from controllers.ilqr import _rollout_kernel
+
+    if compiled and _rollout_kernel() is None:
+        pytest.skip("numba is not installed (the optional 'fast' extra)")
     rng = np.random.default_rng(2)
     us = rng.uniform(0.0, 6.0, (300, 2))
     z0 = rng.normal(size=6)
-    m = PlanarModel(P, method)
+    m = PlanarModel(P, method, compiled=compiled)
     ref = rollout(z0, us, P, method)
     np.testing.assert_allclose(m.rollout(z0, us), ref, rtol=1e-12, atol=1e-12)
     # closed-loop forward pass vs a plain loop

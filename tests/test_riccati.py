@@ -1,7 +1,8 @@
 """The shared backward pass against independent references.
 
-- the fast ``nu = 2`` path against the plain recursion (``backward_pass_reference``),
-  to rounding (1e-9 relative: both do the same arithmetic in a different order);
+- the fast ``nu = 2`` paths (numpy, and the numba kernel when installed)
+  against the plain recursion (``backward_pass_reference``), to rounding
+  (1e-9 relative: the same arithmetic in a different order);
 - a long horizon on a time-invariant system against the infinite-horizon LQR
   gain from scipy's discrete algebraic Riccati solver (1e-8);
 - the affine LQ problem (offsets ``c``, cross terms ``S``) against its KKT
@@ -36,8 +37,13 @@ def _close(a, b, tol=1e-9):
     return np.max(np.abs(a - b)) <= tol * max(1.0, np.max(np.abs(b)))
 
 
+@pytest.mark.parametrize("compiled", [False, True], ids=["numpy", "numba"])
 @pytest.mark.parametrize("case", ["plain", "affine", "regularized", "bounded", "bounded_affine"])
-def test_fast_pass_equals_reference(case):
+def test_fast_pass_equals_reference(case, compiled):
+    from controllers.riccati import _compiled_kernel
+
+    if compiled and _compiled_kernel() is None:
+        pytest.skip("numba is not installed (the optional 'fast' extra)")
     rng = np.random.default_rng(3)
     A, B, Q, q, R, r, QN, qN, S, c = _random_problem(rng)
     kw = {}
@@ -48,7 +54,7 @@ def test_fast_pass_equals_reference(case):
     if "bounded" in case:
         N = len(B)
         kw.update(du_lo=-rng.uniform(0.0, 0.5, (N, 2)), du_hi=rng.uniform(0.0, 0.5, (N, 2)))
-    fast = backward_pass(A, B, Q, q, R, r, QN, qN, **kw)
+    fast = backward_pass(A, B, Q, q, R, r, QN, qN, compiled=compiled, **kw)
     ref = backward_pass_reference(A, B, Q, q, R, r, QN, qN, **kw)
     for name in ("K", "k", "P", "p"):
         assert _close(getattr(fast, name), getattr(ref, name)), name
@@ -151,5 +157,6 @@ def test_indefinite_control_hessian_is_reported_with_its_stage():
     A, B, Q, q, R, r, QN, qN, S, c = _random_problem(rng, N=10)
     R = R.copy()
     R[4] = -np.eye(2)
-    with pytest.raises(NotPositiveDefinite, match="stage"):
-        backward_pass(A, np.zeros_like(B), Q, q, R, r, QN, qN)
+    for compiled in (False, True):
+        with pytest.raises(NotPositiveDefinite, match="stage 4"):
+            backward_pass(A, np.zeros_like(B), Q, q, R, r, QN, qN, compiled=compiled)
