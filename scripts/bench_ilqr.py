@@ -9,6 +9,7 @@ Hessian through CasADi, ``expand=True``), with the time ratio.  Timings depend
 on the machine's load: the script prints ``uptime`` beside them.
 
     .venv/bin/python scripts/bench_ilqr.py [--repeats 5] [--tasks ilqr_flip ilqr_vertical] [--quick]
+    QUADSIM_NO_NUMBA=1 .venv/bin/python scripts/bench_ilqr.py --out runs/bench_ilqr_numpy   # numpy path
 
 Writes ``bench_ilqr.json`` under ``--out`` (default ``runs/bench_ilqr``).
 """
@@ -35,6 +36,9 @@ def _stats(times):
 def bench_ilqr(name: str, repeats: int) -> dict:
     from quadsim.scenarios import ilqr as S
 
+    t0 = time.perf_counter()
+    S.solve(name)  # warm-up: imports, and the numba kernels' compile or cache load
+    first = time.perf_counter() - t0
     times, cpu, results = [], [], []
     for _ in range(repeats):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -47,7 +51,7 @@ def bench_ilqr(name: str, repeats: int) -> dict:
            "stage_iterations": list(res.stage_iterations), "cost": res.cost,
            "rejected_steps": int(sum(r.alpha == 0.0 for r in res.log)),
            "iteration_time_median_s": float(np.median([r.time for r in res.log])), **_stats(times),
-           "cpu_median_s": float(np.median(cpu))}
+           "cpu_median_s": float(np.median(cpu)), "first_solve_in_process_s": first}
     out["parts"] = _parts(name, res)
     return out
 
@@ -166,7 +170,11 @@ def main(argv=None):
     if a.quick:
         a.repeats, a.tasks = 1, ["ilqr_vertical"]
     a.out.mkdir(parents=True, exist_ok=True)
-    report = {"load_before": os.getloadavg(), "cpus": os.cpu_count(), "tasks": {}}
+    from controllers.riccati import _compiled_kernel
+
+    backend = "numba" if _compiled_kernel() is not None else "numpy"
+    report = {"load_before": os.getloadavg(), "cpus": os.cpu_count(), "backend": backend, "tasks": {}}
+    print(f"iLQR inner loops: {backend} (QUADSIM_NO_NUMBA=1 forces numpy)")
     for name in a.tasks:
         entry = {"ilqr": bench_ilqr(name, a.repeats)}
         il = entry["ilqr"]
@@ -174,7 +182,8 @@ def main(argv=None):
               f"{il['iterations']} iterations {tuple(il['stage_iterations'])}, cost {il['cost']:.3f}, "
               f"{il['status']}; per iteration {1e3 * il['iteration_time_median_s']:.1f} ms")
         print("   parts [ms]: " + ", ".join(f"{k[:-2]} {1e3 * v:.2f}" for k, v in il["parts"].items()))
-        print(f"   CPU time median {il['cpu_median_s']:.3f} s")
+        print(f"   CPU time median {il['cpu_median_s']:.3f} s; first solve in the process "
+              f"{il['first_solve_in_process_s']:.2f} s (warm-up, not in the median)")
         if not a.no_ipopt:
             for key, cont in (("ipopt", False), ("ipopt_continuation", True)):
                 if cont and a.quick:
