@@ -48,6 +48,7 @@ __all__ = [
     "NX", "NU", "STATE_NAMES", "CONTROL_NAMES", "KICK_INDICES", "dynamics", "rod_force",
     "solve_course_system", "discrete_step", "rollout", "continuous_jacobians", "jacobians",
     "hover_thrust", "hover_control", "cup_tilt", "cup_position", "model_plant_step",
+    "rod_force_jacobians", "plant_params",
 ]
 
 NX, NU = 8, 2

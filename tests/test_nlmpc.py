@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import quadsim
-from controllers.nlmpc import NUA, NXA, S, ChardonnayNLMPC, NLMPCOptions
+from controllers.nlmpc import NUA, S, ChardonnayNLMPC, NLMPCOptions
 from quadsim import chardonnay as ch
 from quadsim import spill
 from quadsim.params import get_params
