@@ -92,6 +92,8 @@ class NLMPCOptions:
         first_relinearize: the first solve is split into this many SQP calls, the
             pre-stabilising gains re-computed along the iterate between calls.
         iterations: SQP iterations at every later step.
+        first_chunk: the first solve keeps the best of its iterates, looked at every
+            ``first_chunk`` SQP iterations (None: the last iterate).
         first_soft_phases: calls of the first solve with the soft terminal condition
             (the hover linearization cannot reach rn = 4 m inside the thrust box).
         soft_terminal_below: horizons shorter than this use the soft terminal condition.
@@ -122,6 +124,7 @@ class NLMPCOptions:
     first_relinearize: int = 1
     iterations: int = 1
     first_soft_phases: int = 1
+    first_chunk: int | None = 3
     soft_terminal_below: int = 10
     terminal_penalty: float = 100.0
     lqr_state_weight: float = 1.0
@@ -325,7 +328,16 @@ class ChardonnayNLMPC:
         return StageConstraint.nonlinear(fun, jac, np.arange(N), name="rod compression")
 
     def _solve(self, x0, xr, ur, sigma, max_iter, soft_terminal=False, proximal=None, radius=np.inf,
-               eps=None, prestabilize=None):
+               eps=None, prestabilize=None, chunk=None):
+        """Build the OCP around the warm start and run the SQP.
+
+        With ``chunk``, the SQP runs ``chunk`` iterations at a time (warm-started
+        with its own iterate and multipliers) and the best iterate is kept: the one
+        whose controls, flown on the model from ``x0`` through the stabilising law,
+        reach the target (within 2 cm, 2 cm/s, 0.02 rad) with the smallest largest
+        tilt.  Gauss-Newton on this min-max problem zigzags between iterates of
+        slightly different quality; keeping the best costs nothing.
+        """
         K = self._gains(xr, ur, prestabilize)
         s0 = self._past_tilt
         prox = self.options.proximal if proximal is None else proximal
@@ -338,12 +350,43 @@ class ChardonnayNLMPC:
         v = np.zeros((N, NUA))
         v[:, ch.NU] = sigma
         eps = self.options.qp_eps_abs if eps is None else eps
-        self.sqp.options = SQPOptions(max_iter=max_iter, qp_eps_abs=eps, final_kkt=False,
-                                      backend=self.options.backend)
+        self.sqp.options = SQPOptions(max_iter=max_iter if chunk is None else chunk, qp_eps_abs=eps,
+                                      final_kkt=False, backend=self.options.backend)
         self.sqp.qp.eps_abs = eps
-        res = self.sqp.solve(ocp, z, v)
-        u = thrust(res.z[:-1], res.u, np.arange(N))
-        return res, res.z[:, :ch.NX].copy(), np.clip(u, self.p.u_min, self.p.u_max), res.u[:, ch.NU].copy()
+        if chunk is None:
+            res = self.sqp.solve(ocp, z, v)
+            u = thrust(res.z[:-1], res.u, np.arange(N))
+            return res, res.z[:, :ch.NX].copy(), np.clip(u, self.p.u_min, self.p.u_max), res.u[:, ch.NU].copy()
+        best, best_score, duals, done, res = None, np.inf, None, 0, None
+        while done < max_iter:
+            res = self.sqp.solve(ocp, z, v, duals=duals)
+            done += max(1, res.iterations)
+            if res.status in (SQPStatus.QP_FAILED, SQPStatus.INFEASIBLE):
+                break
+            xs, us = self._fly(x0, res.u, thrust)
+            err = np.abs(xs[-1] - self.target)
+            score = float(np.max(np.abs(ch.cup_tilt(xs))))
+            if np.all(err[[ch.RN, ch.RD, ch.VN, ch.VD]] <= 0.02) and np.all(err[[ch.TH, ch.GA]] <= 0.02) \
+                    and score < best_score:
+                best, best_score = (res, xs, us, res.u[:, ch.NU].copy()), score
+            z, v, duals = res.z, res.u, res.duals
+        if best is None:
+            u = thrust(res.z[:-1], res.u, np.arange(N))
+            return res, res.z[:, :ch.NX].copy(), np.clip(u, self.p.u_min, self.p.u_max), res.u[:, ch.NU].copy()
+        return best
+
+    def _fly(self, x0, v, thrust):
+        """The model flown from ``x0`` under ``u_k = clip(u_ref + K (x_k - x_ref) + v_k)``."""
+        N = len(v)
+        xs = np.empty((N + 1, ch.NX))
+        us = np.empty((N, ch.NU))
+        xs[0] = x0
+        za = np.zeros((1, NXA))
+        for k in range(N):
+            za[0, :ch.NX] = xs[k]
+            us[k] = np.clip(thrust(za, v[k:k + 1], np.array([k]))[0], self.p.u_min, self.p.u_max)
+            xs[k + 1] = ch.discrete_step(xs[k], us[k], self.p, self.options.method)
+        return xs, us
 
     # ---- the first, full-horizon solve ----------------------------------------------------
     def plan_from(self, x0):
@@ -363,7 +406,8 @@ class ChardonnayNLMPC:
                                            proximal=0.0 if len(self.first_solve) < o.first_gauss_newton_phases
                                            else o.proximal,
                                            radius=o.trust_region[len(self.first_solve)]
-                                           if len(self.first_solve) < len(o.trust_region) else np.inf)
+                                           if len(self.first_solve) < len(o.trust_region) else np.inf,
+                                           chunk=o.first_chunk)
             self.first_solve.append(res)
             done += n
             if res.status in (SQPStatus.QP_FAILED, SQPStatus.INFEASIBLE):
