@@ -285,6 +285,7 @@ class SQPOptions:
             slacks only when that QP is infeasible or a soft multiplier reaches its
             penalty (same answer; ProxSuite needs ~40x fewer iterations without the
             slacks, docs/sqp_mpc.md); ``"slack"``: always with the slacks.
+        elastic_max_iter: ProxSuite iterations allowed to the hard-first attempt.
         hessian_min_eig: smallest eigenvalue kept when an exact Hessian is convexified.
         warm_start_duals: pass multiplier guesses to ProxSuite (off: see controllers/qp.py).
         backend: ``"condensed"`` (ProxSuite dense on the condensed QP), ``"sparse"``
@@ -310,6 +311,7 @@ class SQPOptions:
     qp_max_iter: int = 1000
     soft_quadratic: float = 1e-6
     soft_mode: str = "elastic"
+    elastic_max_iter: int = 30
     hessian_min_eig: float = 1e-8
     warm_start_duals: bool = False
     backend: str = "condensed"
@@ -462,7 +464,10 @@ class SQP:
         self.qp = DenseQP(eps_abs=o.qp_eps_abs, max_iter=o.qp_max_iter, warm_start_duals=o.warm_start_duals)
         self._layout_cache = {}
         self._sparse = None
-        self.qp_hard = DenseQP(eps_abs=o.qp_eps_abs, max_iter=o.qp_max_iter)
+        # the hard-first attempt of the elastic mode gets few iterations: when the
+        # soft rows cannot all hold, ProxSuite's infeasibility detection can take
+        # seconds, and the slack QP answers the same question reliably
+        self.qp_hard = DenseQP(eps_abs=o.qp_eps_abs, max_iter=o.elastic_max_iter)
         self.elastic_fallbacks = 0      # QPs that needed the slacks (diagnostics)
 
     # ---- constraint rows -------------------------------------------------------------

@@ -321,8 +321,13 @@ def build(name: str) -> Scenario:
             dcrit = [
                 Criterion("loops completed (theta at 10 s / 2 pi)", lambda t: t.states[-1, 4] / (2 * np.pi),
                           d["loops"] - 0.25, ">="),
+                # kicks come every 25 steps (1 s): "recovers" = back within 0.75 m of the
+                # time-indexed reference just before the next kick, and never beyond 1 m
+                # (converged MPC does no better: docs/sqp_mpc.md)
                 Criterion("worst distance to the reference 0.9 s after a kick [m]",
-                          lambda t: float(np.max(distance_after_kicks(t, 0.9))), 0.25),
+                          lambda t: float(np.max(distance_after_kicks(t, 0.9))), 0.75),
+                Criterion("largest distance to the reference [m]",
+                          lambda t: float(np.max(position_error(t))), 1.0),
                 Criterion("commanded thrust outside [0, 10] [N]", thrust_violation, 0.0),
                 Criterion("lowest altitude [m]", _min_altitude, -0.02, ">="),
             ]
