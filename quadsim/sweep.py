@@ -62,7 +62,7 @@ __all__ = ["Axis", "RunSpec", "SweepResult", "parse_axis", "parse_seeds", "grid_
 
 MISMATCH_FIELDS = tuple(f.name for f in fields(Mismatch))
 # record fields that depend on who ran it and when, not on the run itself
-VOLATILE_FIELDS = ("wall_s", "cpu_s", "worker")
+VOLATILE_FIELDS = ("wall_s", "cpu_s", "setup_s", "worker")
 # per-run metrics aggregated per cell (p50, p95, max over the cell's runs)
 METRICS = ("position_rms_m", "position_max_m", "kick_distance_max_m", "kick_distance_median_m",
            "saturated_commands", "thrust_violation_N", "solve_time_p50_s", "solve_time_p95_s",
@@ -349,7 +349,9 @@ def run_one(ref, spec: RunSpec) -> dict:
     """Run one spec and return its record (a flat, JSON-ready dict)."""
     from .sim import SimulationError, simulate
 
+    ts = time.perf_counter()
     sc, ctrl = _scenario_and_controller(ref)
+    setup = time.perf_counter() - ts  # building the scenario and controller: once per process
     mm = dict(spec.mismatch)
     t0, c0 = time.perf_counter(), time.process_time()
     try:
@@ -371,6 +373,7 @@ def run_one(ref, spec: RunSpec) -> dict:
     rec.update(run_metrics(traj))
     rec["wall_s"] = wall
     rec["cpu_s"] = cpu  # CPU time of this process: wall >> cpu means the cores are shared
+    rec["setup_s"] = setup
     rec["worker"] = f"{os.uname().nodename}:{os.getpid()}"
     return rec
 
@@ -797,7 +800,7 @@ def _write_outputs(res: SweepResult, out: Path, heatmap_axes) -> dict:
         run_rows.append(row)
     run_cols = (["index", "cell", "key", "scenario", "plant", *axes_names, "mismatch", "seed",
                  "disturbance", "status", "passed", "failed_step", "steps", *METRICS, *check_names,
-                 "error", "wall_s", "cpu_s", "worker"])
+                 "error", "wall_s", "cpu_s", "setup_s", "worker"])
     _write_csv(out / "runs.csv", run_rows, run_cols)
     files["runs_csv"] = "runs.csv"
     cell_cols = ["cell", *axes_names, "mismatch", "disturbance", "n", "passed", "success_rate",

@@ -10,7 +10,9 @@ is swept ``--repeat`` times by each executor, and the script prints the median
 wall time of a local pool includes starting its worker processes (what
 ``quadsim sweep`` costs a user); the Dask cluster is started before the
 clock starts (a cluster is normally already up), the client's
-connection is timed.  The load average is printed next to the numbers: the
+connection is timed.  "Steady" runs/s leaves out each worker's once-per-process
+set-up (building the scenario and its controller): runs / (sum of the runs'
+wall times / workers).  The load average is printed next to the numbers: the
 machine may be shared.  Results go to ``OUT/bench_sweep.json``; the target
 sweep's table, heat map and log to ``OUT/sweeps/lqr_hover`` (where
 ``quadsim report OUT`` finds them).
@@ -43,6 +45,10 @@ def _scenario(name: str) -> str:
     return "hover"
 
 
+def nworkers(kw) -> int:
+    return 2 if "workers" not in kw else max(1, kw["workers"])
+
+
 def throughput(scenario: str, runs: int, repeat: int, executors, code: str, duration=None) -> dict:
     from quadsim.sweep import run_sweep
 
@@ -50,7 +56,7 @@ def throughput(scenario: str, runs: int, repeat: int, executors, code: str, dura
     grid = ["mass=0.9,1.1", "motor_lag=0,0.02"]  # 4 cells x seeds
     out = {}
     for label, kw, setup in executors:
-        rates, walls = [], []
+        rates, walls, steady = [], [], []
         ctx = setup() if setup else None
         try:
             for _ in range(repeat):
@@ -65,6 +71,10 @@ def throughput(scenario: str, runs: int, repeat: int, executors, code: str, dura
                 rates.append(len(res.runs) / wall)
             per_run = float(np.median([r["wall_s"] for r in res.runs]))
             cpu_run = float(np.median([r["cpu_s"] for r in res.runs]))
+            setup = float(max(r["setup_s"] for r in res.runs))
+            # steady state: the workers' busy time without the once-per-process set-up
+            busy = sum(r["wall_s"] for r in res.runs) / max(1, nworkers(kw))
+            steady.append(len(res.runs) / busy)
         finally:
             if ctx is not None:
                 ctx.close()
@@ -72,11 +82,13 @@ def throughput(scenario: str, runs: int, repeat: int, executors, code: str, dura
                       "runs_per_s_p5": float(np.percentile(rates, 5)), "wall_s_median": float(np.median(walls)),
                       "wall_s_p95": float(np.percentile(walls, 95)),
                       "sim_s_per_run_median": per_run, "cpu_s_per_run_median": cpu_run,
+                      "setup_s_max": setup, "steady_runs_per_s_median": float(np.median(steady)),
                       "load": _load()}
         r = out[label]
         print(f"{label:28s} {r['runs']:4d} runs  {r['runs_per_s_median']:6.2f} runs/s median "
               f"(p5 {r['runs_per_s_p5']:.2f}), wall median {r['wall_s_median']:.1f} s p95 {r['wall_s_p95']:.1f} s, "
               f"per run in the worker {1e3 * per_run:.0f} ms wall / {1e3 * cpu_run:.0f} ms CPU; "
+              f"set-up per process {setup:.1f} s; steady {r['steady_runs_per_s_median']:.2f} runs/s; "
               f"load {r['load']}", flush=True)
     return out
 
