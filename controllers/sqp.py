@@ -4,7 +4,8 @@ Problem (any ``nx``, ``nu``; horizon ``N``; stages ``k = 0..N``)::
 
     min_{z, u}  J(z, u) = sum_{k=0}^{N} 1/2 (z_k - zr_k)' Q_k (z_k - zr_k) + q_k' z_k
                         + sum_{k=0}^{N-1} 1/2 (u_k - ur_k)' R_k (u_k - ur_k) + r_k' u_k
-                        + sum_{soft rows i} rho_i max(0, lo_i - g_i, g_i - hi_i)
+                        + sum_{soft rows i} rho_i v_i + eps/2 v_i^2,
+                              v_i = max(0, lo_i - g_i, g_i - hi_i)
     s.t.  z_0 = x0,   z_{k+1} = f(z_k, u_k, k)                      (k < N)
           z_lo_k <= z_k <= z_hi_k  (k >= 1),   u_lo_k <= u_k <= u_hi_k
           lo <= g(z_k, u_k, k) <= hi    for each StageConstraint and k in its stages
@@ -73,7 +74,7 @@ from .qp import DenseQP, QPResult, QPStatus, condense, condensed_cost, condensed
 
 __all__ = [
     "SQPStatus", "QuadraticCost", "StageConstraint", "OCP", "SQPOptions", "KKTResiduals",
-    "IterationLog", "SQPResult", "SQP", "solve", "per_stage",
+    "IterationLog", "SQPResult", "SQP", "solve", "per_stage", "rotating_vector_ocp",
 ]
 
 
@@ -566,7 +567,9 @@ class SQP:
         e0 = ocp.x0 - z[0]
         rows = self._rows(ocp, lay, z, u, jac=False)
         viol = np.maximum(rows - lay["hi"], 0.0) + np.maximum(lay["lo"] - rows, 0.0)
-        penalty = float(np.sum(lay["rho"] * viol))
+        soft = lay["soft"]
+        # the QP's slack cost rho s + eps/2 s^2, with s the violation
+        penalty = float(np.sum(lay["rho"] * viol) + 0.5 * self.options.soft_quadratic * np.sum(viol[soft] ** 2))
         hard = lay["hard"]
         ubv = np.maximum(u - ocp.u_hi, 0.0) + np.maximum(ocp.u_lo - u, 0.0)
         theta = float(np.sum(np.abs(e0)) + np.sum(np.abs(defects)) + np.sum(viol[hard]) + np.sum(ubv))
@@ -1014,7 +1017,8 @@ class SQP:
         du_lo[soft] = np.where(np.isfinite(lo[soft]), np.maximum(rows[soft] - lo[soft], 0.0), 1.0)
         gap_u = up * du_hi
         gap_l = dn * du_lo
-        soft_c = np.abs(lay["rho"][soft] - np.abs(mu_rows[soft])) * viol[soft] if soft.any() else np.zeros(0)
+        soft_c = (np.abs(lay["rho"][soft] + self.options.soft_quadratic * viol[soft] - np.abs(mu_rows[soft]))
+                  * viol[soft]) if soft.any() else np.zeros(0)
         bu = np.maximum(mu_box, 0.0) * _dist(ocp.u_hi, pt.u)
         bl = np.maximum(-mu_box, 0.0) * _dist(pt.u, ocp.u_lo)
         comp = 0.0
@@ -1123,6 +1127,49 @@ def _convexify(H, min_eig):
             delta *= 2.0
             Hs = H + delta * np.eye(n)
     raise np.linalg.LinAlgError("could not convexify the QP Hessian")
+
+
+def rotating_vector_ocp(N: int, alpha: float = 1.0, beta: float = 1.0, *, exact: bool = True) -> OCP:
+    """Seed 003, Exercise 2: ``x_{k+1} = R(u_k) x_k`` from (1, 0) to (0, 1).
+
+    Cost ``sum_{k=0}^{N} alpha |x_k|^2 + sum_{k<N} beta u_k^2``; the optimum is
+    ``u_k = pi / (2N)`` (``u_N = 0`` is not a variable here).  The reachable set
+    is the unit circle, so the terminal condition is written ``x_N[0] = 0,
+    x_N[1] >= 1/2`` (the same point): the two equalities ``x_N = (0, 1)`` are
+    linearly dependent in every linearization (LICQ fails everywhere) and their
+    linearization is inconsistent off the circle.  ``exact`` adds the dynamics'
+    second derivatives (the exact Lagrangian Hessian).
+    """
+
+    def f(z, u, k):
+        c, s = np.cos(u[:, 0]), np.sin(u[:, 0])
+        return np.stack([c * z[:, 0] - s * z[:, 1], s * z[:, 0] + c * z[:, 1]], axis=1)
+
+    def rot_prime(u):
+        c, s = np.cos(u[:, 0]), np.sin(u[:, 0])
+        Rp = np.empty((len(u), 2, 2))
+        Rp[:, 0, 0], Rp[:, 0, 1], Rp[:, 1, 0], Rp[:, 1, 1] = -s, -c, c, -s
+        return Rp
+
+    def jac(z, u, k):
+        c, s = np.cos(u[:, 0]), np.sin(u[:, 0])
+        A = np.empty((len(u), 2, 2))
+        A[:, 0, 0], A[:, 0, 1], A[:, 1, 0], A[:, 1, 1] = c, -s, s, c
+        return A, np.einsum("kij,kj->ki", rot_prime(u), z)[:, :, None]
+
+    def hess(z, u, k, lam):
+        # f = R(u) z: d2f/dz2 = 0, d2f/dz du = R'(u), d2f/du2 = R''(u) z = -R(u) z
+        Hzu = np.einsum("ki,kij->kj", lam, rot_prime(u))[:, :, None]
+        Huu = -np.einsum("ki,ki->k", lam, f(z, u, k))[:, None, None]
+        return np.zeros((len(u), 2, 2)), Hzu, Huu
+
+    cost = QuadraticCost(Q=np.full((N + 1, 2), 2 * alpha), zref=np.zeros((N + 1, 2)),
+                         R=np.full((N, 1), 2 * beta), uref=np.zeros((N, 1)))
+    zl = np.full((N + 1, 2), -np.inf)
+    zh = np.full((N + 1, 2), np.inf)
+    zl[N] = [0.0, 0.5]
+    zh[N] = [0.0, np.inf]
+    return OCP(f, jac, cost, x0=[1.0, 0.0], z_lo=zl, z_hi=zh, dynamics_hessian=hess if exact else None)
 
 
 def solve(ocp: OCP, z_init=None, u_init=None, *, duals=None, options: SQPOptions | None = None,

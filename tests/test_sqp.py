@@ -6,56 +6,48 @@ import numpy as np
 import pytest
 
 from controllers.riccati import backward_pass
-from controllers.sqp import OCP, SQP, QuadraticCost, SQPOptions, SQPStatus, StageConstraint
+from controllers.sqp import (OCP, SQP, QuadraticCost, SQPOptions, SQPStatus, StageConstraint,
+                             rotating_vector_ocp)
 
 TIGHT = SQPOptions(tol_stationarity=1e-10, tol_feasibility=1e-10, tol_complementarity=1e-10,
                    qp_eps_abs=1e-11)
 
 
-def rotating_vector_ocp(N, alpha=1.0, beta=1.0, exact=True):
-    """``x_{k+1} = R(u_k) x_k`` from (1, 0) to (0, 1), cost ``sum alpha |x_k|^2 + beta u_k^2``.
-
-    The reachable set is the unit circle, so the terminal condition x_N = (0, 1)
-    is written as ``x_N[0] = 0, x_N[1] >= 1/2`` (the same point; the two
-    equalities would be linearly dependent in every linearization, LICQ fails).
-    """
-    def f(z, u, k):
-        c, s = np.cos(u[:, 0]), np.sin(u[:, 0])
-        return np.stack([c * z[:, 0] - s * z[:, 1], s * z[:, 0] + c * z[:, 1]], axis=1)
-
-    def rot_prime(u):
-        c, s = np.cos(u[:, 0]), np.sin(u[:, 0])
-        Rp = np.empty((len(u), 2, 2))
-        Rp[:, 0, 0], Rp[:, 0, 1], Rp[:, 1, 0], Rp[:, 1, 1] = -s, -c, c, -s
-        return Rp
-
-    def jac(z, u, k):
-        c, s = np.cos(u[:, 0]), np.sin(u[:, 0])
-        A = np.empty((len(k), 2, 2))
-        A[:, 0, 0], A[:, 0, 1], A[:, 1, 0], A[:, 1, 1] = c, -s, s, c
-        return A, np.einsum("kij,kj->ki", rot_prime(u), z)[:, :, None]
-
-    def hess(z, u, k, lam):
-        Hzu = np.einsum("ki,kij->kj", lam, rot_prime(u))[:, :, None]
-        Huu = -np.einsum("ki,ki->k", lam, f(z, u, k))[:, None, None]
-        return np.zeros((len(k), 2, 2)), Hzu, Huu
-
-    cost = QuadraticCost(Q=np.full((N + 1, 2), 2 * alpha), zref=np.zeros((N + 1, 2)),
-                         R=np.full((N, 1), 2 * beta), uref=np.zeros((N, 1)))
-    zl = np.full((N + 1, 2), -np.inf)
-    zh = np.full((N + 1, 2), np.inf)
-    zl[N] = [0.0, 0.5]
-    zh[N] = [0.0, np.inf]
-    return OCP(f, jac, cost, x0=[1.0, 0.0], z_lo=zl, z_hi=zh, dynamics_hessian=hess if exact else None)
-
-
-@pytest.mark.parametrize("N", [2, 50])
+@pytest.mark.parametrize("N", [2, 50, 2021])
 def test_rotating_vector_closed_form(N):
+    """u_k = pi / (2N) to 1e-8 (seed 003, Exercise 2); N = 2021 takes ~5-15 s."""
     ocp = rotating_vector_ocp(N)
     res = SQP(TIGHT).solve(ocp, None, np.full((N, 1), 1.0 / N))
     assert res.status is SQPStatus.CONVERGED
     assert np.max(np.abs(res.u[:, 0] - np.pi / (2 * N))) < 1e-8
     assert res.kkt.converged
+    assert res.kkt.stationarity <= 1e-10 and res.kkt.feasibility <= 1e-10
+    np.testing.assert_allclose(res.z[-1], [0.0, 1.0], atol=1e-10)
+
+
+def test_filter_accepts_full_steps_near_the_solution():
+    """Newton-type steps: once the KKT residuals are small, every step is a full step."""
+    ocp = rotating_vector_ocp(50)
+    res = SQP(TIGHT).solve(ocp, None, np.full((50, 1), 1.0 / 50))
+    near = [e for e in res.log if e.stationarity < 1e-2 and e.iteration < len(res.log) - 1]
+    assert near, "no iterate near the solution"
+    assert all(e.step == 1.0 for e in near)
+    # and quadratic-type convergence: the last residuals fall much faster than linearly
+    st = [e.stationarity for e in res.log if e.stationarity > 0]
+    assert st[-1] < 1e-3 * st[-3]
+
+
+def test_infeasible_linearization_is_reported_not_returned():
+    """x_N = (0, 1) as two equalities from a rollout on the circle: the first QP is infeasible."""
+    ocp = rotating_vector_ocp(10)
+    zl, zh = ocp.z_lo.copy(), ocp.z_hi.copy()
+    zl[-1] = zh[-1] = [0.0, 1.0]
+    bad = ocp.replace(z_lo=zl, z_hi=zh)
+    u0 = np.zeros((10, 1))
+    res = SQP(TIGHT).solve(bad, None, u0)
+    assert res.status in (SQPStatus.INFEASIBLE, SQPStatus.QP_FAILED)
+    assert not res.ok
+    np.testing.assert_array_equal(res.u, u0)          # the last accepted iterate, untouched
 
 
 def test_gauss_newton_reaches_the_same_point():
@@ -130,3 +122,47 @@ def test_constrained_kkt_and_bounds():
     assert np.max(res.z[:, 0] ** 2 + res.z[:, 1] ** 2) > 2.25 - 1e-6      # the disc is active
     assert np.all(res.z[1:, 1] <= 1 + 1e-9)
     np.testing.assert_allclose(res.z[1:], f(res.z[:-1], res.u, None), atol=1e-10)
+
+
+def test_soft_constraint_is_an_exact_penalty_and_never_infeasible():
+    """A soft lower bound that cannot hold (x0 below it): the QPs stay feasible, the
+    violation is the least the dynamics allow; a bound that can hold is met exactly."""
+    N = 20
+    A, B, f, jac = _double_integrator(N)
+    cost = QuadraticCost(Q=np.tile([1.0, 0.1], (N + 1, 1)), zref=np.tile([-1.0, 0.0], (N + 1, 1)),
+                         R=np.full((N, 1), 0.01), uref=np.zeros((N, 1)))
+    floor = StageConstraint.linear([[1.0, 0.0]], [[0.0]], 0.0, np.inf, np.arange(1, N + 1), soft=100.0)
+    ocp = OCP(f, jac, cost, x0=[-0.05, -0.5], u_lo=-5.0, u_hi=5.0, constraints=(floor,))
+    # multipliers of size rho = 100: KKT tolerances 1e-8 (relative 1e-10)
+    opts = SQPOptions(tol_stationarity=1e-8, tol_feasibility=1e-8, tol_complementarity=1e-8, qp_eps_abs=1e-11)
+    for mode in ("elastic", "slack"):
+        res = SQP(opts, soft_mode=mode).solve(ocp)
+        assert res.status is SQPStatus.CONVERGED, (mode, res.log[-1])
+        # with full thrust upwards from the start the position is the least negative reachable
+        best = f(np.array([[-0.05, -0.5]]), np.full((1, 1), 5.0), None)[0]
+        np.testing.assert_allclose(res.u[0], [5.0], atol=1e-7)
+        np.testing.assert_allclose(res.z[1], best, atol=1e-7)
+        assert np.all(res.z[-5:, 0] >= -1e-7)          # later the bound holds (and is active)
+        assert np.min(res.z[-5:, 0]) < 1e-6
+
+
+def test_warm_start_from_the_shifted_solution():
+    """Re-solving one stage later from the shifted solution converges in few iterations."""
+    N = 30
+    A, B, f, jac = _double_integrator(N + 1)
+    zr = np.stack([np.sin(0.2 * np.arange(N + 2)), 0.2 * np.cos(0.2 * np.arange(N + 2))], axis=1)
+
+    def ocp_at(i, x0):
+        cost = QuadraticCost(Q=np.tile([10.0, 1.0], (N + 1, 1)), zref=zr[i:i + N + 1],
+                             R=np.full((N, 1), 0.01), uref=np.zeros((N, 1)))
+        return OCP(f, jac, cost, x0=x0, u_lo=-0.5, u_hi=0.5)
+
+    sol = SQP(TIGHT)
+    r0 = sol.solve(ocp_at(0, zr[0]))
+    z, u, duals = r0.shifted(f)
+    np.testing.assert_allclose(z[:-1], r0.z[1:])
+    r1 = sol.solve(ocp_at(1, r0.z[1]), z, u, duals=duals)
+    cold = SQP(TIGHT).solve(ocp_at(1, r0.z[1]))
+    assert r1.status is SQPStatus.CONVERGED and cold.status is SQPStatus.CONVERGED
+    np.testing.assert_allclose(r1.u, cold.u, atol=1e-7)
+    assert r1.iterations <= cold.iterations
