@@ -104,6 +104,8 @@ class NLMPCOptions:
         step_prestabilize: pre-stabilise the later steps' OCPs too.
         step_proximal: the proximal weight at the later steps: damps the Gauss-Newton
             zigzag so that a re-solve moves the plan only as far as the new state needs.
+        proximal_until: no damping in the last steps, where the terminal condition
+            has to absorb whatever the model got wrong (a cup-mass error, wind).
         backend: the SQP's QP form, ``"sparse"`` (stacked) or ``"condensed"``.
         proximal: weight [1/N^2] of a proximal term ``rho/2 |du|^2`` on the thrust step
             (Levenberg-Marquardt damping, passed through the SQP's Hessian hook): the
@@ -133,6 +135,7 @@ class NLMPCOptions:
     step_qp_eps_abs: float = 1e-4
     step_prestabilize: bool = True
     step_proximal: float = 0.1
+    proximal_until: int = 20
     backend: str = "condensed"
     prestabilize: bool = True
     proximal: float = 0.0
@@ -197,6 +200,7 @@ class ChardonnayNLMPC:
         self.plan_controls = None
         self.info = {}
         self.first_solve = []
+        self.first_iterations_done = 0
         self._hold_gain = None
 
     # ---- the optimal control problem ---------------------------------------------------
@@ -370,6 +374,7 @@ class ChardonnayNLMPC:
                     and score < best_score:
                 best, best_score = (res, xs, us, res.u[:, ch.NU].copy()), score
             z, v, duals = res.z, res.u, res.duals
+        self.first_iterations_done += done
         if best is None:
             u = thrust(res.z[:-1], res.u, np.arange(N))
             return res, res.z[:, :ch.NX].copy(), np.clip(u, self.p.u_min, self.p.u_max), res.u[:, ch.NU].copy()
@@ -398,6 +403,7 @@ class ChardonnayNLMPC:
         self._past_tilt = abs(float(ch.cup_tilt(x0)))
         per = max(1, o.first_iterations // o.first_relinearize)
         self.first_solve = []
+        self.first_iterations_done = 0
         done = 0
         while done < o.first_iterations:
             n = min(per, o.first_iterations - done)
@@ -428,7 +434,7 @@ class ChardonnayNLMPC:
         if self._x_ref is None:
             self.plan_from(z)
             res = self.first_solve[-1]
-            iters = sum(r.iterations for r in self.first_solve)
+            iters = self.first_iterations_done or sum(r.iterations for r in self.first_solve)
         else:
             # shift the previous plan by one step (the first control has been applied)
             if len(self._u_ref) == N + 1:
@@ -439,7 +445,8 @@ class ChardonnayNLMPC:
             res, xs, us, sg = self._solve(z, xr, ur, sig, self.options.iterations,
                                           eps=self.options.step_qp_eps_abs,
                                           prestabilize=self.options.step_prestabilize,
-                                          proximal=self.options.step_proximal)
+                                          proximal=self.options.step_proximal
+                                          if N >= self.options.proximal_until else 0.0)
             iters = res.iterations
             if res.status in (SQPStatus.QP_FAILED, SQPStatus.INFEASIBLE,
                               SQPStatus.LINE_SEARCH_FAILED) or not np.all(np.isfinite(us)):
