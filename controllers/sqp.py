@@ -74,7 +74,7 @@ from .qp import DenseQP, QPResult, QPStatus, condense, condensed_cost, condensed
 
 __all__ = [
     "SQPStatus", "QuadraticCost", "StageConstraint", "OCP", "SQPOptions", "KKTResiduals",
-    "IterationLog", "SQPResult", "SQP", "solve", "per_stage", "rotating_vector_ocp",
+    "IterationLog", "SQPResult", "SQP", "solve", "per_stage", "rotating_vector_ocp", "fd_dynamics_hessian",
 ]
 
 
@@ -1102,15 +1102,18 @@ def _convexify(H, min_eig):
     ``H`` is already positive definite): an inertia correction that shifts the whole
     spectrum, computed from the smallest eigenvalue (Lanczos for large ``H``)."""
     n = len(H)
-    if n > 300:
+    if n > 1000:
         # Lanczos for the smallest eigenvalue: O(n^2) per product instead of a factorization
-        from scipy.sparse.linalg import eigsh
+        from scipy.sparse.linalg import ArpackNoConvergence, eigsh
 
-        lam_min = float(eigsh(H, k=1, which="SA", tol=1e-8, return_eigenvectors=False)[0])
-        if lam_min >= min_eig:
-            return H
-        delta = 1.01 * (min_eig - lam_min) + 1e-10 * float(np.max(np.abs(np.diag(H))))
-        return H + delta * np.eye(n)
+        try:
+            lam_min = float(eigsh(H, k=1, which="SA", tol=1e-8, return_eigenvectors=False)[0])
+            if lam_min >= min_eig:
+                return H
+            delta = 1.01 * (min_eig - lam_min) + 1e-10 * float(np.max(np.abs(np.diag(H))))
+            return H + delta * np.eye(n)
+        except ArpackNoConvergence:
+            pass
     try:
         np.linalg.cholesky(H)
         return H
@@ -1127,6 +1130,41 @@ def _convexify(H, min_eig):
             delta *= 2.0
             Hs = H + delta * np.eye(n)
     raise np.linalg.LinAlgError("could not convexify the QP Hessian")
+
+
+def fd_dynamics_hessian(jacobians: Callable, eps: float = 1e-5) -> Callable:
+    """A ``dynamics_hessian`` for :class:`OCP` by central differences of the Jacobians.
+
+    ``d2 (lam' f) / d(z, u)^2`` column ``j`` is ``(J(x + eps e_j) - J(x - eps e_j))' lam / (2 eps)``
+    with ``J = [A, B]``; batched over stages, ``2 (nx + nu)`` Jacobian calls, symmetrized.
+    Error ``O(eps^2)`` (checked against the analytic Hessian in tests/test_sqp.py).
+    """
+
+    def hess(z, u, k, lam):
+        M, nx = z.shape
+        nu = u.shape[1]
+        n = nx + nu
+        H = np.empty((M, n, n))
+        for j in range(n):
+            zp, zm, up, um = z, z, u, u
+            if j < nx:
+                zp = z.copy()
+                zm = z.copy()
+                zp[:, j] += eps
+                zm[:, j] -= eps
+            else:
+                up = u.copy()
+                um = u.copy()
+                up[:, j - nx] += eps
+                um[:, j - nx] -= eps
+            Ap, Bp = jacobians(zp, up, k)
+            Am, Bm = jacobians(zm, um, k)
+            H[:, :nx, j] = np.einsum("kij,ki->kj", np.asarray(Ap) - np.asarray(Am), lam) / (2 * eps)
+            H[:, nx:, j] = np.einsum("kij,ki->kj", np.asarray(Bp) - np.asarray(Bm), lam) / (2 * eps)
+        H = 0.5 * (H + np.swapaxes(H, 1, 2))
+        return H[:, :nx, :nx], H[:, :nx, nx:], H[:, nx:, nx:]
+
+    return hess
 
 
 def rotating_vector_ocp(N: int, alpha: float = 1.0, beta: float = 1.0, *, exact: bool = True) -> OCP:

@@ -216,7 +216,7 @@ def full_horizon_optimum(pname: str = "sqp2024", steps: int = 250):
 
     The cost ``sum_k |pos_k - ref_k|^2 + (theta_k - theta_ref_k)^2 + 0.01 |u_k - u_h|^2``
     over ``k = 0..steps`` (the same function :func:`closed_loop_cost` evaluates), with
-    thrust in [0, 10]; the SQP is started from the reference itself.
+    thrust in [0, 10]; the SQP (Gauss-Newton) is started from the reference itself.
     """
     from controllers.sqp import OCP, SQP, QuadraticCost
 
@@ -227,12 +227,15 @@ def full_horizon_optimum(pname: str = "sqp2024", steps: int = 250):
     cost = QuadraticCost(Q=np.tile(Q, (steps + 1, 1)), zref=zr, R=np.full((steps, 2), 2 * SEED_COST["R"]),
                          uref=np.full((steps, 2), p.hover_thrust))
     ocp = OCP(dyn, jac, cost, x0=np.zeros(6), u_lo=p.u_min, u_hi=p.u_max)
-    best = None
-    for guess in ("reference", "hover"):
-        z0 = zr.copy() if guess == "reference" else None
-        res = SQP(_plan_options()).solve(ocp, z0, np.full((steps, 2), p.hover_thrust))
-        if res.ok and (best is None or res.cost < best.cost):
-            best = res
+    from dataclasses import replace
+
+    # Gauss-Newton converges linearly on this large-residual problem (the reference is
+    # infeasible); stationarity 1e-4 changes the cost in the 7th digit.  Started from
+    # the reference; from hover the SQP reaches the same cost (329.2, docs/sqp_mpc.md).
+    opts = replace(_plan_options(), tol_stationarity=1e-4, max_iter=200)
+    best = SQP(opts).solve(ocp, zr.copy(), np.full((steps, 2), p.hover_thrust))
+    if not best.ok:
+        raise RuntimeError(f"full-horizon optimum failed: {best.status.value}")
     c = loop_cost(best.z, best.u, zr, p, **SEED_COST)
     return c, best.z, best.u
 
