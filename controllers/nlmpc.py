@@ -59,7 +59,7 @@ Controllers never import MuJoCo: everything here is the analytic model.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -104,6 +104,7 @@ class NLMPCOptions:
         step_prestabilize: pre-stabilise the later steps' OCPs too.
         step_proximal: the proximal weight at the later steps: damps the Gauss-Newton
             zigzag so that a re-solve moves the plan only as far as the new state needs.
+        sqp_extra: further :class:`controllers.sqp.SQPOptions` fields.
         proximal_until: no damping in the last steps, where the terminal condition
             has to absorb whatever the model got wrong (a cup-mass error, wind).
         backend: the SQP's QP form, ``"sparse"`` (stacked) or ``"condensed"``.
@@ -136,6 +137,7 @@ class NLMPCOptions:
     step_prestabilize: bool = True
     step_proximal: float = 0.1
     proximal_until: int = 20
+    sqp_extra: dict = field(default_factory=dict)
     backend: str = "condensed"
     prestabilize: bool = True
     proximal: float = 0.0
@@ -355,7 +357,8 @@ class ChardonnayNLMPC:
         v[:, ch.NU] = sigma
         eps = self.options.qp_eps_abs if eps is None else eps
         self.sqp.options = SQPOptions(max_iter=max_iter if chunk is None else chunk, qp_eps_abs=eps,
-                                      final_kkt=False, backend=self.options.backend)
+                                      final_kkt=False, backend=self.options.backend,
+                                      **self.options.sqp_extra)
         self.sqp.qp.eps_abs = eps
         if chunk is None:
             res = self.sqp.solve(ocp, z, v)
