@@ -993,11 +993,15 @@ class SQP:
         gu = qpd["gu"] + mu_box
         inside = st < N
         np.add.at(gu, st[inside], qpd["Gu"][inside] * mu_rows[inside, None])
-        A, B = qpd["Ak"], qpd["Bk"]
-        lam = agg[N]
-        for j in range(N - 1, -1, -1):
-            gu[j] += B[j].T @ lam
-            lam = agg[j] + A[j].T @ lam
+        if qpd["backend"] == "condensed":
+            # Gam' agg is the costate recursion's B_k' lam_{k+1} (one product)
+            gu += (qpd["Gam"].reshape(-1, N * nu).T @ agg.reshape(-1)).reshape(N, nu)
+        else:
+            A, B = qpd["Ak"], qpd["Bk"]
+            lam = agg[N]
+            for j in range(N - 1, -1, -1):
+                gu[j] += B[j].T @ lam
+                lam = agg[j] + A[j].T @ lam
         stat = float(np.max(np.abs(gu))) if gu.size else 0.0
         rows, lo, hi = pt.rows, lay["lo"], lay["hi"]
         hard = lay["hard"]

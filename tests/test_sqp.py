@@ -166,3 +166,16 @@ def test_warm_start_from_the_shifted_solution():
     assert r1.status is SQPStatus.CONVERGED and cold.status is SQPStatus.CONVERGED
     np.testing.assert_allclose(r1.u, cold.u, atol=1e-7)
     assert r1.iterations <= cold.iterations
+
+
+def test_fd_dynamics_hessian_matches_the_analytic_one():
+    from controllers.sqp import fd_dynamics_hessian
+
+    ocp = rotating_vector_ocp(5)
+    rng = np.random.default_rng(1)
+    z, u, lam = rng.normal(size=(5, 2)), rng.normal(size=(5, 1)), rng.normal(size=(5, 2))
+    k = np.arange(5)
+    exact = ocp.dynamics_hessian(z, u, k, lam)
+    approx = fd_dynamics_hessian(ocp.jacobians)(z, u, k, lam)
+    for a, b in zip(exact, approx):
+        np.testing.assert_allclose(b, a, atol=1e-8)       # central differences, eps = 1e-5
