@@ -250,11 +250,14 @@ def _metrics_table(entry) -> str:
     if "final_position" in s:
         fp = ", ".join(_num(v) for v in s["final_position"])
         rows.append(f"<tr><th>final position [m]</th><td class='num'>({fp})</td></tr>")
+    shown = {k for k, _ in _METRIC_ROWS} | {"scenario", "mismatch", "final_position", "waypoints", "error"}
     for key in sorted(s):
-        if key.endswith(("_median", "_p95")) and isinstance(s[key], (int, float)):
-            unit = " [ms]" if "time" in key else ""
-            val = s[key] * 1e3 if "time" in key else s[key]
-            rows.append(f"<tr><th>{_e(key.replace('_', ' '))}{unit}</th><td class='num'>{_num(val)}</td></tr>")
+        if key.endswith(("_median", "_p95")) and isinstance(s[key], (int, float)) and "time" in key:
+            rows.append(f"<tr><th>{_e(key.replace('_', ' '))} [ms]</th>"
+                        f"<td class='num'>{_num(s[key] * 1e3)}</td></tr>")
+        elif key not in shown and isinstance(s[key], (int, float)) and not isinstance(s[key], bool):
+            # scenario-family metrics (e.g. the Chardonnay's kept drink) shown as they come
+            rows.append(f"<tr><th>{_e(key.replace('_', ' '))}</th><td class='num'>{_num(s[key])}</td></tr>")
     if entry.get("wall_time_s") is not None:
         rows.append(f"<tr><th>wall time [s]</th><td class='num'>{_num(entry['wall_time_s'], 3)}</td></tr>")
     out = "<table class='metrics'>" + "".join(rows) + "</table>"
