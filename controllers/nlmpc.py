@@ -70,7 +70,7 @@ from .qp import DenseQP
 from .riccati import backward_pass
 from .sqp import OCP, SQP, QuadraticCost, SQPOptions, SQPStatus, StageConstraint
 
-__all__ = ["NLMPCOptions", "ChardonnayNLMPC", "flat_initial_guess", "STATUS_CODES"]
+__all__ = ["NLMPCOptions", "ChardonnayNLMPC", "hover_initial_guess", "STATUS_CODES"]
 
 NXA = ch.NX + 1   # augmented state: the course state and the epigraph s
 NUA = ch.NU + 1   # augmented control: thrusts and the epigraph increment sigma
@@ -159,7 +159,7 @@ class _RobustDenseQP(DenseQP):
         return qp
 
 
-def flat_initial_guess(p: ChardonnayParams, steps: int, target) -> tuple[np.ndarray, np.ndarray]:
+def hover_initial_guess(p: ChardonnayParams, steps: int, target) -> tuple[np.ndarray, np.ndarray]:
     """Hover thrusts and the resting state: the cold start of the first solve."""
     xs = np.zeros((steps + 1, ch.NX))
     us = np.tile(ch.hover_control(p), (steps, 1))
@@ -400,7 +400,7 @@ class ChardonnayNLMPC:
     def plan_from(self, x0):
         """First solve from ``x0`` over the whole horizon; returns the planned states."""
         o = self.options
-        xr, ur = flat_initial_guess(self.p, self.steps, self.target)
+        xr, ur = hover_initial_guess(self.p, self.steps, self.target)
         xr = ch.rollout(x0, ur, self.p, o.method)
         sigma = np.zeros(self.steps)
         self._past_tilt = abs(float(ch.cup_tilt(x0)))
