@@ -51,9 +51,9 @@ LOOP_DESIGN = dict(
     Q=(1.0, 0.0, 1.0, 0.0, 0.1, 0.0),
     R=0.01,
     margin=0.3,               # [N] kept inside the thrust range by the plan
-    tvlqr_Q=(3000.0, 100.0, 3000.0, 100.0, 100.0, 5.0),
+    tvlqr_Q=(3000.0, 100.0, 10000.0, 300.0, 100.0, 5.0),
     tvlqr_R=1.0,
-    tvlqr_Qi=1e4,             # integral of the x and y errors (removes the mass-mismatch offset)
+    tvlqr_Qi=3e4,             # integral of the x and y errors (removes the mass-mismatch offset)
 )
 
 MPC_DESIGN = dict(
@@ -352,7 +352,8 @@ def build(name: str) -> Scenario:
                     "angle errors; compared with the full-horizon SQP optimum of the same cost.")
             extras = {"plan_fn": plan_fn, "design": MPC_DESIGN, "track_controls": False,
                       "full_horizon_optimum": lambda: full_horizon_optimum(p.name, steps)}
-            envelope = []
+            # measured: 1.16 / 1.19 x the optimum at mass x0.9 / x1.1 (x1.2 + 20 ms lag: 1.24)
+            envelope = [{"mass": 0.9}, {"mass": 1.1}]
         return Scenario(
             name=name, params=p, x0=np.zeros(6), steps=steps,
             controller_factory=_mpc_controller, reference=ref, description=desc,
