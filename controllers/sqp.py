@@ -623,7 +623,7 @@ class SQP:
             if it == o.max_iter and not o.final_kkt:
                 kkt = None
                 break
-            qpd = self._build_qp(ocp, lay, pt, mu_rows)
+            qpd = self._build_qp(ocp, lay, pt, mu_rows, partial=o.check_kkt)
             if o.check_kkt:
                 kkt = self._kkt(ocp, lay, pt, qpd, mu_rows, mu_box)
                 entry = dict(iteration=it, cost=pt.cost + pt.penalty, infeasibility=pt.theta,
@@ -640,6 +640,7 @@ class SQP:
             if it == o.max_iter:
                 log.append(IterationLog(**entry, step=0.0, qp_iterations=0, qp_status="", qp_time=0.0))
                 break
+            qpd = self._finish_condensed(ocp, lay, pt, qpd)
             qr = self._solve_qp(qpd)
             qp_time += qr.solve_time
             n_qp += 1
@@ -707,7 +708,9 @@ class SQP:
                          solve_time=time.perf_counter() - t0, qp_time=qp_time, row_keys=lay["keys"])
 
     # ---- QP --------------------------------------------------------------------------
-    def _build_qp(self, ocp, lay, pt: _Point, mu_rows):
+    def _build_qp(self, ocp, lay, pt: _Point, mu_rows, *, partial: bool = False):
+        """Linearize at ``pt`` and build the QP; ``partial``: only what the KKT test needs
+        (condensed backend; :meth:`_finish_condensed` completes it)."""
         N, nx, nu = ocp.N, ocp.nx, ocp.nu
         k = np.arange(N)
         A, B = ocp.jacobians(pt.z[:-1], pt.u, k)
@@ -751,6 +754,18 @@ class SQP:
         if self._backend(ocp) == "sparse":
             return self._build_sparse(ocp, lay, pt, A, B, Q, R, S, exact, gz, gu, v, Gz, Gu)
         Gam, w = condense(A, B, pt.defects, pt.e0)
+        part = {"backend": "condensed", "partial": True, "Gam": Gam, "w": w, "gz": gz, "gu": gu, "Gz": Gz,
+                "Gu": Gu, "Ak": A, "Bk": B, "Q": Q, "R": R, "S": S, "exact": exact, "v": v}
+        return part if partial else self._finish_condensed(ocp, lay, pt, part)
+
+    def _finish_condensed(self, ocp, lay, pt, part):
+        """The condensed QP's matrices and vectors from a linearization (``partial`` dict)."""
+        if not part.get("partial"):
+            return part
+        N, nu = ocp.N, ocp.nu
+        Gam, w, gz, gu, Gz, Gu = part["Gam"], part["w"], part["gz"], part["gu"], part["Gz"], part["Gu"]
+        A, B, Q, R, S, exact, v = part["Ak"], part["Bk"], part["Q"], part["R"], part["S"], part["exact"], part["v"]
+        st = lay["stages"]
         H, g = condensed_cost(Gam, w, Q, gz, R, gu, S, A=A, B=B)
         if exact:
             H = _convexify(H, self.options.hessian_min_eig)
