@@ -21,12 +21,14 @@ Each iteration (Gauss-Newton iLQR; the cost is exactly quadratic):
    (0.01) the step is rejected, ``reg`` grows and the pass is repeated.
 4. Accepted steps shrink ``reg`` (Levenberg-Marquardt schedule of Tassa et al.).
 
-Stopping (checked after every accepted step, in this order): the relative
-cost decrease ``(J_old - J) / J_old < rtol``; the gradient measure
-``mean_n max_i |k_n,i| / (|u_n,i| + 1) < gtol`` (the feedforward step of the
-backward pass, which vanishes at a constrained stationary point); the
-predicted decrease ``-(d1 + d2) < rtol J``.  Otherwise ``max_iter``, or a
-line search failing with ``reg > reg_max``.
+Stopping: after an accepted full step (``alpha = 1``) whose relative cost
+decrease ``(J_old - J) / J_old < rtol`` (a small decrease from a shortened
+step only says the step was short); after any iteration whose gradient
+measure ``mean_n max_i |k_n,i| / (|u_n,i| + 1) < gtol`` (the feedforward
+step of the backward pass, which vanishes at a constrained stationary
+point); after a rejected step whose predicted decrease
+``-(d1 + d2) < rtol J``.  Otherwise ``max_iter``, or a line search failing
+with ``reg > reg_max`` (``LINE_SEARCH_FAILED``).
 
 The model's forward rollout and closed-loop forward pass are written with
 Python scalars (for ``N = 1000`` with 6 states, per-step numpy calls would
@@ -59,7 +61,7 @@ __all__ = ["Status", "IterationRecord", "ILQRResult", "PlanarModel", "ilqr", "il
 class Status(enum.Enum):
     """Why :func:`ilqr` stopped."""
 
-    CONVERGED_COST = "relative cost decrease below rtol"
+    CONVERGED_COST = "relative cost decrease of a full step below rtol"
     CONVERGED_GRADIENT = "feedforward gradient measure below gtol"
     CONVERGED_PREDICTED = "predicted decrease below rtol * cost"
     MAX_ITERATIONS = "max_iter reached"
@@ -300,6 +302,9 @@ def ilqr(model, cost, z0, us_init, *, max_iter: int = 300, rtol: float = 1e-4, g
             ``Q_uu`` (Tassa, Erez and Todorov 2012: the factor grows by
             ``reg_factor`` squared on failure, shrinks on success; below
             ``reg_min`` it is 0).
+        box: bound ``du`` in the backward pass (control-limited DDP, default);
+            False leaves the limits to the forward pass's clipping alone (for
+            comparison: the plan is still feasible, but the gains ignore them).
     """
     t0 = time.perf_counter()
     lo, hi = model.u_min, model.u_max
