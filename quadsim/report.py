@@ -48,6 +48,7 @@ table { border-collapse: collapse; font-size: 13.5px; margin: 6px 0 12px; }
 th, td { border: 1px solid var(--line); padding: 4px 9px; text-align: left; vertical-align: top; }
 th { background: var(--panel); font-weight: 600; }
 td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
+td.verdict { white-space: nowrap; }
 tr.check.pass td { background: var(--ok-bg); }
 tr.check.fail td { background: var(--bad-bg); }
 tr.check.fail td.verdict { color: var(--bad); font-weight: 700; }
