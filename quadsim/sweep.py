@@ -699,8 +699,9 @@ def plot_heatmap(result: "SweepResult", path, x: str | None = None, y: str | Non
         ax.set_title(title, fontsize=10)
         fig.colorbar(sc, ax=ax, fraction=0.046, pad=0.03, label="success rate")
     thr = result.config.get("edge_threshold", 0.9)
-    note = f"black line: border of the cells with success >= {100 * thr:.0f} %"
-    if result.envelope:
+    sampled = ax_x.sampled or (ax_y is not None and ax_y.sampled)
+    note = "" if sampled else f"black line: border of the cells with success >= {100 * thr:.0f} %"
+    if result.envelope and not sampled:
         note += "; diamonds: the scenario's declared envelope"
     fig.tight_layout(rect=(0, 0.04, 1, 1))
     fig.text(0.01, 0.01, note, fontsize=8)
@@ -1068,7 +1069,8 @@ def _summary_lines(res: SweepResult) -> list[str]:
     if res.edge:
         thr = res.config.get("edge_threshold", 0.9)
         xname = (res.config.get("heatmap_axes") or [res.axes[0].name])[0]
-        lines.append(f"envelope (success >= {100 * thr:.0f} %) along {xname}:")
+        dist = "with" if (res.config.get("disturbance") or [False])[-1] else "without"
+        lines.append(f"envelope (success >= {100 * thr:.0f} %, {dist} the course disturbance) along {xname}:")
         for e in res.edge:
             where = "  " if e["y"] is None else f"  at {_edge_y_name(res)}={e['y']:g}: "
             if e["x_lo"] is None:
