@@ -263,11 +263,18 @@ def condensed_cost(Gam, w, Q, gz, R, gu, S=None, A=None, B=None):
             M = np.einsum("kin,kij->nkj", Gam[:N], S).reshape(n, N * nu)
             H += M + M.T
     else:
-        Qf = np.einsum("ki,ij->kij", Q, np.eye(nx)) if Q.ndim == 2 else Q
         M = np.empty((N + 1, nx, nx))
-        M[N] = Qf[N]
-        for i in range(N - 1, 0, -1):
-            M[i] = Qf[i] + A[i].T @ M[i + 1] @ A[i]
+        AT = np.swapaxes(A, 1, 2)
+        if Q.ndim == 2:
+            dg = np.arange(nx)
+            M[N] = np.diag(Q[N])
+            for i in range(N - 1, 0, -1):
+                np.matmul(AT[i] @ M[i + 1], A[i], out=M[i])
+                M[i, dg, dg] += Q[i]
+        else:
+            M[N] = Q[N]
+            for i in range(N - 1, 0, -1):
+                M[i] = Q[i] + AT[i] @ M[i + 1] @ A[i]
         # block row i of the lower triangle: B_i' M_{i+1} Gam_{i+1} (columns j <= i)
         BM = np.matmul(np.swapaxes(B, 1, 2), M[1:])                  # [N, nu, nx]
         rows = np.matmul(BM, Gam[1:])                                 # [N, nu, n]
@@ -314,7 +321,13 @@ def stage_rows(Gam, stages, Gz, Gu=None):
         ``[m, N nu]``.
     """
     stages = np.asarray(stages, dtype=int)
-    C = np.einsum("mi,min->mn", Gz, Gam[stages])
+    nz = Gz != 0
+    if np.all(np.count_nonzero(nz, axis=1) == 1):
+        # rows on single state components (bounds, altitude): a gather, not a product
+        comp = np.argmax(nz, axis=1)
+        C = Gam[stages, comp] * Gz[np.arange(len(stages)), comp][:, None]
+    else:
+        C = np.einsum("mi,min->mn", Gz, Gam[stages])
     if Gu is not None:
         nu = Gu.shape[1]
         N = Gam.shape[2] // nu

@@ -14,34 +14,43 @@ Problem (any ``nx``, ``nu``; horizon ``N``; stages ``k = 0..N``)::
 Jacobian (:meth:`StageConstraint.nonlinear`: ``c(z, u, k) <= 0``).  Equal
 lower and upper bounds are equalities (e.g. ``z_lo[N] = z_hi[N] = target``).
 A constraint with ``soft=rho`` is an exact L1 penalty: it enters the QP with
-a slack ``s >= 0`` and cost ``rho s``, so it can never make the QP
+a slack ``s >= 0`` and cost ``rho s + eps/2 s^2``, so it can never make the QP
 infeasible; for ``rho`` above its multiplier it is satisfied whenever it can be.
+("Elastic" mode, the default: each QP is tried with the soft rows hard first and
+the slacks are added only if that QP fails or a soft multiplier reaches ``rho``;
+same answer, far fewer ProxSuite iterations.)
 The decision vector is the seed-000 stacking ``y = [z_0, u_0, z_1, u_1, ...]``
 (multiple shooting: states are variables and the dynamics are constraints).
 
 **Iteration.**  At the iterate ``(z, u)`` the dynamics and constraints are
 linearized (``A_k, B_k`` from the user's Jacobians, defects
 ``c_k = f(z_k, u_k, k) - z_{k+1}``) and the QP of ``controllers/qp.py``
-(condensed, ProxSuite dense) gives the step ``(dz, du)`` and new multiplier
-estimates.  The QP Hessian is the cost Hessian (exact for the cost; the
-constraint curvature is left out, i.e. Gauss-Newton, which keeps every QP
-convex).  A filter line search (Fletcher-Leyffer, in the form of Waechter and
+(condensed, ProxSuite dense; or stacked, ProxSuite sparse) gives the step
+``(dz, du)`` and new multiplier estimates.  The QP Hessian is the cost Hessian
+(exact for the cost; the constraint curvature is left out, i.e. Gauss-Newton,
+which keeps every QP convex) unless ``OCP.dynamics_hessian`` and/or
+``StageConstraint.hess`` are given: then the exact Lagrangian Hessian, with the
+costates of the current multipliers, shifted to positive definite when it is
+not.  A filter line search (Fletcher-Leyffer, in the form of Waechter and
 Biegler 2005) on the pair (infeasibility ``theta`` = L1 norm of the initial
 state error, defects and hard-constraint violations; objective ``phi = J``
 including the soft penalties) chooses the step length, with the Armijo
 condition when the step is a descent direction of ``phi`` and the point is
-nearly feasible.  ``max_iter=1`` and ``line_search=False`` give the
-real-time iteration (one full Newton-type step per call).
+nearly feasible; a rejected full step gets one second-order correction, and
+near feasibility a watchdog takes it tentatively (kept only if the next full
+step improves on the point before it), which avoids the Maratos effect.
+``max_iter=1``, ``line_search=False``, ``final_kkt=False``, ``check_kkt=False``
+give the real-time iteration (one full Newton-type step per call).
 
 **Convergence** is judged on the KKT residuals at the iterate with the
 current multipliers ``mu`` (signed: positive on upper bounds)::
 
-    stationarity  = || grad_u J_red + C' mu + mu_box ||_inf   (reduced gradient: the
-                    state stationarity is solved exactly by the costates, which the
-                    condensing carries implicitly)
+    stationarity  = || grad_u L ||_inf with the costates lam_N = dL/dz_N,
+                    lam_k = gz_k + Gz_k' mu_k + A_k' lam_{k+1}, which solve the state
+                    stationarity exactly (the reduced gradient of the Lagrangian)
     feasibility   = max(|z_0 - x0|, |defects|, hard-constraint violations)
     complementarity = max |mu_i| * (distance of row i to its active bound),
-                    and for soft rows also (rho_i - |mu_i|) * violation_i
+                    and for soft rows also (rho_i + eps v_i - |mu_i|) * v_i
 
 with the tolerances ``SQPOptions.tol_stationarity`` (1e-6),
 ``tol_feasibility`` (1e-8) and ``tol_complementarity`` (1e-8).
@@ -52,7 +61,7 @@ API::
               constraints=(StageConstraint.linear(...), StageConstraint.nonlinear(...)))
     res = SQP(SQPOptions(...)).solve(ocp, z_init, u_init, duals=None)
     res.status, res.z, res.u, res.iterations, res.kkt, res.log, res.solve_time
-    z, u, duals = res.shifted()       # warm start of the next MPC problem
+    z, u, duals = res.shifted(dynamics)   # warm start of the next MPC problem
 
 ``dynamics(z [M, nx], u [M, nu], k [M]) -> [M, nx]`` and
 ``jacobians(z, u, k) -> (A [M, nx, nx], B [M, nx, nu])`` are batched over

@@ -11,6 +11,11 @@ reported as median and p95, with the closed-loop cost and the position RMS:
 * CasADi ``sqpmethod`` with the ``qrqp`` QP solver (converged);
 * CasADi + Ipopt (converged).
 
+Then an interleaved pass: one more run driven by ours (RTI) in which every
+solver solves the same problem at every step (each from its own warm start),
+so that load changes on a shared machine hit all solvers alike; both timing
+tables are printed with the ratios, and the load.
+
 The CasADi problem is the same OCP: RK4 dynamics at dt = 0.04 s, the same
 weights, thrust bounds and the altitude penalty as a slack with the same
 L1 weight.  Writes ``runs/bench_mpc/bench_mpc.json``.
@@ -178,7 +183,29 @@ def main(argv=None):
         print(f"{name:24s} median {r['median_ms']:7.2f} ms  p95 {r['p95_ms']:7.2f} ms  "
               f"cost {r['closed_loop_cost']:.4g}  pos RMS {r['position_rms_m']:.4f} m  "
               f"failed {r['failed_steps']}", flush=True)
-    out = {"results": results, "plant": args.plant, "N": base.N, "steps": sc.steps if not args.quick else 25,
+    # Interleaved timing: at every step of one run (driven by ours, RTI) each solver
+    # solves the same problem from its own warm start, so load changes on the shared
+    # machine hit all of them alike.
+    inter = {name: [] for name in runs}
+    ctrls = {name: make() for name, make in runs.items()}
+    from quadsim.planar import discrete_step
+
+    z = sc.x0.copy()
+    steps = 25 if args.quick else sc.steps
+    for i in range(steps):
+        u_drive = None
+        for name, ctrl in ctrls.items():
+            t0 = time.perf_counter()
+            u = ctrl(z.copy(), i)
+            inter[name].append(time.perf_counter() - t0)
+            if name == "ours_rti":
+                u_drive = u
+        z = discrete_step(z, u_drive, sc.params, "rk4")
+    interleaved = {name: {"median_ms": float(np.median(v) * 1e3), "p95_ms": float(np.percentile(v, 95) * 1e3)}
+                   for name, v in inter.items()}
+    for name, r in interleaved.items():
+        print(f"interleaved {name:24s} median {r['median_ms']:7.2f} ms  p95 {r['p95_ms']:7.2f} ms", flush=True)
+    out = {"results": results, "interleaved": interleaved, "plant": args.plant, "N": base.N, "steps": sc.steps if not args.quick else 25,
            "load_before": os.getloadavg(), "uptime": subprocess.run(["uptime"], capture_output=True,
                                                                     text=True).stdout.strip()}
     ratios = {}
@@ -187,11 +214,14 @@ def main(argv=None):
             for mine in ("ours_rti", "ours_converged"):
                 for q in ("median_ms", "p95_ms"):
                     ratios[f"{mine}/{ref} {q}"] = results[mine][q] / results[ref][q]
+                    ratios[f"{mine}/{ref} {q} (interleaved)"] = interleaved[mine][q] / interleaved[ref][q]
     out["ratios"] = ratios
     for k, v in ratios.items():
         print(f"ratio {k}: {v:.3f}")
-    print("targets: RTI median <= 1.5 ms:", results["ours_rti"]["median_ms"] <= 1.5,
+    print("targets (closed-loop runs): RTI median <= 1.5 ms:", results["ours_rti"]["median_ms"] <= 1.5,
           "| converged p95 <= 5 ms:", results["ours_converged"]["p95_ms"] <= 5.0)
+    print("targets (interleaved): RTI median <= 1.5 ms:", interleaved["ours_rti"]["median_ms"] <= 1.5,
+          "| converged p95 <= 5 ms:", interleaved["ours_converged"]["p95_ms"] <= 5.0)
     print(out["uptime"])
     Path(args.out).mkdir(parents=True, exist_ok=True)
     (Path(args.out) / "bench_mpc.json").write_text(json.dumps(out, indent=2))

@@ -155,3 +155,14 @@ def test_sparse_stacked_backend_gives_the_same_solution():
     np.testing.assert_allclose(sparse.u, dense.u, atol=1e-6)
     np.testing.assert_allclose(sparse.z, dense.z, atol=1e-6)
     assert np.max(dense.z[:, 1]) <= 0.6 + 1e-8
+
+
+def test_stage_rows_gather_path_for_single_component_rows():
+    A, B, c, e0 = _random_lq()
+    N, nx, nu = B.shape
+    Gam, _ = condense(A, B, c, e0)
+    stages = np.array([1, 4, 4, N])
+    Gz = np.zeros((4, nx))
+    Gz[[0, 1, 2, 3], [2, 0, 3, 1]] = [1.0, -2.0, 0.5, 3.0]
+    ref = np.einsum("mi,min->mn", Gz, Gam[stages])
+    np.testing.assert_allclose(stage_rows(Gam, stages, Gz), ref, atol=1e-14)
