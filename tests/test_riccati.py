@@ -37,15 +37,16 @@ def _close(a, b, tol=1e-9):
     return np.max(np.abs(a - b)) <= tol * max(1.0, np.max(np.abs(b)))
 
 
+@pytest.mark.parametrize("nx", [6, 8, 9], ids=["planar", "chardonnay", "planar+3 integrators"])
 @pytest.mark.parametrize("compiled", [False, True], ids=["numpy", "numba"])
 @pytest.mark.parametrize("case", ["plain", "affine", "regularized", "bounded", "bounded_affine"])
-def test_fast_pass_equals_reference(case, compiled):
+def test_fast_pass_equals_reference(case, compiled, nx):
     from controllers.riccati import _compiled_kernel
 
     if compiled and _compiled_kernel() is None:
         pytest.skip("numba is not installed (the optional 'fast' extra)")
     rng = np.random.default_rng(3)
-    A, B, Q, q, R, r, QN, qN, S, c = _random_problem(rng)
+    A, B, Q, q, R, r, QN, qN, S, c = _random_problem(rng, nx=nx)
     kw = {}
     if "affine" in case:
         kw.update(S=S, c=c)
