@@ -77,7 +77,10 @@ class MPCConfig:
         method: model integrator, ``"euler"`` or ``"rk4"``.
         track_controls: weight ``u - u_ref`` (else ``u - u_hover``).
         qp_eps_abs: ProxSuite tolerance.
-        tol_stationarity: KKT tolerance of the converged mode.
+        tol_stationarity: KKT tolerance of the converged mode (stationarity).
+        tol_feasibility: its feasibility tolerance (defects in the state's units: 1e-5 m,
+            m/s, rad; a full step from the shifted plan leaves ~2e-6, which a tighter
+            value would spend a second SQP iteration on).
         soft_quadratic: ``eps`` of the slacks' ``eps/2 s^2``.
         observer_gain: gain ``beta`` of the thrust-gain estimate (None: off).
         observer_gate: residuals [m/s] larger than this (a kick) are not used.
@@ -95,6 +98,7 @@ class MPCConfig:
     track_controls: bool = True
     qp_eps_abs: float = 1e-7
     tol_stationarity: float = 1e-5
+    tol_feasibility: float = 1e-5
     soft_quadratic: float = 1.0
     observer_gain: float | None = 0.3
     observer_gate: float = 0.2
@@ -150,7 +154,7 @@ class MPC:
                               check_kkt=False, soft_quadratic=cfg.soft_quadratic)
         else:
             opts = SQPOptions(max_iter=cfg.max_iter, qp_eps_abs=cfg.qp_eps_abs,
-                              tol_stationarity=cfg.tol_stationarity, tol_feasibility=1e-6,
+                              tol_stationarity=cfg.tol_stationarity, tol_feasibility=cfg.tol_feasibility,
                               tol_complementarity=1e-6, soft_quadratic=cfg.soft_quadratic)
         self.solver = SQP(opts)
         self._prev = None

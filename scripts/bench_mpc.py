@@ -93,7 +93,8 @@ def casadi_mpc(params, z_ref, u_ref, cfg, solver: str):
         opts = {"qpsol": "qrqp", "print_time": 0, "print_header": False, "print_iteration": False,
                 "print_status": False, "qpsol_options": {"print_iter": False, "print_header": False,
                                                           "error_on_fail": False},
-                "tol_pr": 1e-6, "tol_du": 1e-5, "max_iter": 50, "error_on_fail": False}
+                "tol_pr": cfg.tol_feasibility, "tol_du": cfg.tol_stationarity, "max_iter": 50,
+                "error_on_fail": False}
         S_ = ca.nlpsol("mpc", "sqpmethod", nlp, opts)
 
     class Ctrl:
