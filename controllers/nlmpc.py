@@ -58,8 +58,9 @@ Controllers never import MuJoCo: everything here is the analytic model.
 
 from __future__ import annotations
 
+import copy
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -70,7 +71,16 @@ from .qp import DenseQP
 from .riccati import backward_pass
 from .sqp import OCP, SQP, QuadraticCost, SQPOptions, SQPStatus, StageConstraint
 
-__all__ = ["NLMPCOptions", "ChardonnayNLMPC", "hover_initial_guess", "STATUS_CODES"]
+__all__ = ["NLMPCOptions", "ChardonnayNLMPC", "hover_initial_guess", "STATUS_CODES", "clear_plan_cache"]
+
+# first full-horizon plans, per (model parameters, steps, target, options, x0): the plant
+# may differ between runs (a mismatch envelope), the model's optimum does not
+_PLAN_CACHE: dict = {}
+
+
+def clear_plan_cache() -> None:
+    """Forget every cached first plan (benchmarks time the first solve itself)."""
+    _PLAN_CACHE.clear()
 
 NXA = ch.NX + 1   # augmented state: the course state and the epigraph s
 NUA = ch.NU + 1   # augmented control: thrusts and the epigraph increment sigma
@@ -117,6 +127,16 @@ class NLMPCOptions:
             (undamped steps travel fast from the hover guess to the right basin).
         prestabilize: write the controls as corrections to a TVLQR law (needed by the
             condensed form; the thrust box then becomes stage rows).
+        cache_first_plan: reuse the first plan computed in this process for the same model,
+            options and start (the first solve is deterministic): a mismatch envelope changes
+            the plant, not the model, so its corners share one first solve.
+        estimate_cup_mass: fit the cup mass to the measured transitions (least squares over
+            every step flown so far, one Gauss-Newton step per control step) and use it in
+            the model of the later re-solves.
+        mass_prior_weight: weight of the prior ``mc = params.mc`` in that fit.
+        model_change_iterations: SQP iterations of a re-solve right after the model's cup
+            mass moved by more than 0.2 %.
+        model_change_proximal: the proximal weight of that re-solve.
     """
 
     method: str = "rk4"
@@ -143,6 +163,11 @@ class NLMPCOptions:
     proximal: float = 0.0
     first_gauss_newton_phases: int = 1
     trust_region: tuple = ()
+    cache_first_plan: bool = True
+    estimate_cup_mass: bool = True
+    mass_prior_weight: float = 1e-4
+    model_change_iterations: int = 6
+    model_change_proximal: float = 0.0
 
 
 class _RobustDenseQP(DenseQP):
@@ -203,7 +228,12 @@ class ChardonnayNLMPC:
         self.info = {}
         self.first_solve = []
         self.first_iterations_done = 0
+        self.first_cached = False
         self._hold_gain = None
+        self.p_nominal = params
+        self._history = []   # measured transitions (x_k, u_k, x_{k+1}) for the cup-mass fit
+        self._last = None    # (i, x, u) of the last call
+        self.mass_estimates = []
 
     # ---- the optimal control problem ---------------------------------------------------
     def _gains(self, xr, ur, prestabilize=None):
@@ -397,8 +427,32 @@ class ChardonnayNLMPC:
         return xs, us
 
     # ---- the first, full-horizon solve ----------------------------------------------------
+    def _cache_key(self, x0):
+        o = self.options
+        return (tuple(sorted(asdict(self.p).items())), self.steps, tuple(np.round(self.target, 12)),
+                repr(o), tuple(np.round(np.asarray(x0, float), 12)))
+
     def plan_from(self, x0):
-        """First solve from ``x0`` over the whole horizon; returns the planned states."""
+        """First solve from ``x0`` over the whole horizon; returns the planned states.
+
+        With ``options.cache_first_plan`` a plan computed earlier in this process
+        for the same model, options and start is reused (``self.first_cached``).
+        """
+        o = self.options
+        key = self._cache_key(x0) if o.cache_first_plan else None
+        self.first_cached = key in _PLAN_CACHE
+        if self.first_cached:
+            (self._x_ref, self._u_ref, self._sigma, self._past_tilt, self.first_solve,
+             self.first_iterations_done) = copy.deepcopy(_PLAN_CACHE[key])
+            self.plan, self.plan_controls = self._x_ref.copy(), self._u_ref.copy()
+            return self.plan
+        self._plan_from(x0)
+        if key is not None:
+            _PLAN_CACHE[key] = copy.deepcopy((self._x_ref, self._u_ref, self._sigma, self._past_tilt,
+                                              self.first_solve, self.first_iterations_done))
+        return self.plan
+
+    def _plan_from(self, x0):
         o = self.options
         xr, ur = hover_initial_guess(self.p, self.steps, self.target)
         xr = ch.rollout(x0, ur, self.p, o.method)
@@ -428,9 +482,53 @@ class ChardonnayNLMPC:
         return self.plan
 
     # ---- the controller --------------------------------------------------------------------
+    def _update_mass(self) -> bool:
+        """One Gauss-Newton step of the least-squares cup-mass fit to the flown transitions.
+
+        ``min_m  sum_k |x_{k+1} - f(x_k, u_k; m)|^2 + w (m - m_0)^2`` (``w`` the
+        prior weight): the derivative ``df/dm`` by central differences.  Returns
+        whether the model's mass moved by more than 0.2 %.
+        """
+        o = self.options
+        x0 = np.array([h[0] for h in self._history])
+        u = np.array([h[1] for h in self._history])
+        x1 = np.array([h[2] for h in self._history])
+        m, m0 = self.p.mc, self.p_nominal.mc
+
+        def pred(mm):
+            return ch.discrete_step(x0, u, replace(self.p, mc=mm), o.method)
+
+        h = 1e-4 * m0
+        r = x1 - pred(m)
+        J = (pred(m + h) - pred(m - h)) / (2 * h)
+        w = o.mass_prior_weight
+        m_new = m + (float(np.sum(J * r)) + w * (m0 - m)) / (float(np.sum(J * J)) + w)
+        m_new = float(np.clip(m_new, 0.5 * m0, 2.0 * m0))
+        self.mass_estimates.append(m_new)
+        moved = abs(m_new - m) > 2e-3 * m0
+        if m_new != m:
+            self.p = replace(self.p, mc=m_new)
+            self.u_hover = ch.hover_control(self.p)
+            self._hold_gain = None
+        return moved
+
     def __call__(self, z, i):
         t0 = time.perf_counter()
         z = np.asarray(z, float)
+        i = int(i)
+        boost = False
+        if self.options.estimate_cup_mass and self._last is not None and self._last[0] == i - 1 \
+                and self.steps - i > 0:
+            self._history.append((self._last[1], self._last[2], z.copy()))
+            boost = self._update_mass()
+        first = self._x_ref is None
+        u = self._control(z, i, t0, boost)
+        self._last = (i, z.copy(), np.array(u, float))
+        self.info["cup_mass"] = float(self.p.mc)
+        self.info["first_plan_cached"] = float(first and getattr(self, "first_cached", False))
+        return u
+
+    def _control(self, z, i, t0, boost=False):
         N = self.steps - int(i)
         if N <= 0:
             return self._hold(z, t0)
@@ -445,10 +543,12 @@ class ChardonnayNLMPC:
                 xr, ur, sig = self._x_ref[1:], self._u_ref[1:], self._sigma[1:]
             else:
                 xr, ur, sig = self._x_ref, self._u_ref, self._sigma
-            res, xs, us, sg = self._solve(z, xr, ur, sig, self.options.iterations,
+            iters = max(self.options.iterations, self.options.model_change_iterations if boost else 0)
+            res, xs, us, sg = self._solve(z, xr, ur, sig, iters,
                                           eps=self.options.step_qp_eps_abs,
                                           prestabilize=self.options.step_prestabilize,
-                                          proximal=self.options.step_proximal
+                                          proximal=(self.options.model_change_proximal if boost
+                                                    else self.options.step_proximal)
                                           if N >= self.options.proximal_until else 0.0)
             iters = res.iterations
             if res.status in (SQPStatus.QP_FAILED, SQPStatus.INFEASIBLE,

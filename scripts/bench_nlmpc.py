@@ -30,7 +30,9 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 import quadsim  # noqa: E402
+from controllers.nlmpc import clear_plan_cache  # noqa: E402
 from quadsim import spill  # noqa: E402
+from quadsim.scenarios.chardonnay import controller_for  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -48,6 +50,7 @@ def main(argv=None) -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--plant", default="mujoco", choices=["model", "mujoco"])
     ap.add_argument("--steps", type=int, default=None, help="only the first STEPS control steps (smoke test)")
+    ap.add_argument("--quick", action="store_true", help="smoke test: a 3-iteration first solve")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_nlmpc")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -59,7 +62,9 @@ def main(argv=None) -> None:
         sc = quadsim.scenario(name)
         for r in range(args.repeat):
             dur = None if args.steps is None else args.steps * sc.params.dt
-            traj = quadsim.simulate(sc, plant=args.plant, duration=dur)
+            clear_plan_cache()  # time the first solve itself, not the in-process plan cache
+            ctrl = controller_for(sc, **({"first_iterations": 3} if args.quick else {}))
+            traj = quadsim.simulate(sc, controller=ctrl, plant=args.plant, duration=dur)
             st = traj.solver["solve_time"]
             later = st[1:] * 1e3
             row = {"scenario": name, "run": r, "first_s": float(st[0]),

@@ -40,7 +40,7 @@ def test_chardonnay_script_quick(tmp_path):
 
 
 def test_bench_nlmpc_smoke(tmp_path):
-    r = _run(["scripts/bench_nlmpc.py", "--scenario", "chardonnay", "--repeat", "1", "--steps", "2",
+    r = _run(["scripts/bench_nlmpc.py", "--scenario", "chardonnay", "--repeat", "1", "--steps", "2", "--quick",
               "--out", str(tmp_path)], tmp_path)
     assert r.returncode == 0, r.stderr
     rows = json.loads((tmp_path / "bench_nlmpc.json").read_text())
