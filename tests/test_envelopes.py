@@ -45,11 +45,15 @@ def test_scenario_meets_its_envelope_corner(name, corner, disturbance):
     assert result["passed"], f"{name} with {corner}: status {traj.status} {traj.error}; failed {failed}"
 
 
-def test_every_controller_scenario_declares_criteria_and_an_envelope():
+# the envelopes issue 7 sets; the other scenarios may declare theirs
+REQUIRED_ENVELOPES = ("lqr_hover", "tvlqr_circle", "ilqr_flip", "mpc_loop", "chardonnay")
+
+
+def test_every_scenario_declares_criteria_and_the_required_envelopes():
     for name in quadsim.scenario_names():
         sc = _scenario(name)
         assert sc.criteria, f"{name} declares no success criteria"
-        if name != "hover":
+        if name in REQUIRED_ENVELOPES:
             assert sc.envelope, f"{name} declares no mismatch envelope"
         for corner in sc.envelope:
             quadsim.Mismatch.coerce(corner)  # every corner is a valid mismatch

@@ -15,6 +15,8 @@ from typing import Callable
 
 import numpy as np
 
+from ..mismatch import Mismatch
+
 __all__ = ["Scenario", "Criterion", "scenario", "scenario_names", "UnknownScenario", "SCENARIO_MODULES"]
 
 # name -> module under quadsim.scenarios that builds it (DESIGN.md's names)
@@ -86,8 +88,11 @@ class Scenario:
         criteria: success conditions evaluated on a Trajectory.
         disturbance_criteria: success conditions when the course disturbance is on.
         envelope: plant mismatches this controller is built to survive
-            (``[{"mass": 1.2}, ...]``), each checked with ``criteria``
-            (with the course disturbance when ``envelope_disturbance``).
+            (``[{"mass": 1.2}, ...]``), each run on MuJoCo by the tests (with the
+            course disturbance when ``envelope_disturbance``) and judged by
+            :meth:`criteria_for`.
+        envelope_criteria: success conditions on a mismatched plant, where the
+            issue sets looser bounds than nominal (default: the same criteria).
         substeps_log: keep every physics step's state in the trajectory.
         extras: anything else a scenario family wants to expose (plans, options).
     """
@@ -95,7 +100,7 @@ class Scenario:
     def __init__(self, name: str, params, x0, steps: int, controller_factory: Callable, *,
                  reference=None, waypoints=None, description: str = "", criteria=(),
                  disturbance_criteria=(), envelope=(), envelope_disturbance: bool = False,
-                 substeps_log: bool = False, extras=None):
+                 substeps_log: bool = False, extras=None, envelope_criteria=()):
         self.name = name
         self.params = params
         self.x0 = np.asarray(x0, dtype=float)
@@ -113,6 +118,7 @@ class Scenario:
         self.envelope_disturbance = envelope_disturbance
         self.substeps_log = substeps_log
         self.extras = dict(extras or {})
+        self.envelope_criteria = list(envelope_criteria or self.extras.get("envelope_criteria", ()))
 
     @property
     def reference(self):
@@ -128,11 +134,25 @@ class Scenario:
         """A fresh controller ``ctrl(z, i) -> u``; any planning happens here."""
         return self.controller_factory(self)
 
+    def criteria_for(self, traj, *, disturbance: bool | None = None) -> list:
+        """The criteria that judge ``traj``.
+
+        A run on a mismatched plant is judged by ``envelope_criteria`` when the
+        scenario declares them (the issue's looser bounds inside the envelope),
+        a run with the course disturbance by ``disturbance_criteria`` when
+        declared, any other run by ``criteria``.
+        """
+        dist = traj.disturbance if disturbance is None else disturbance
+        mismatched = bool(traj.mismatch) and bool(Mismatch.coerce(dict(traj.mismatch)).changed())
+        if mismatched and self.envelope_criteria:
+            return self.envelope_criteria
+        if dist and self.disturbance_criteria:
+            return self.disturbance_criteria
+        return self.criteria
+
     def evaluate(self, traj, *, disturbance: bool | None = None) -> dict:
         """Evaluate the success criteria; returns ``{"passed": bool, "checks": [...]}``."""
-        dist = traj.disturbance if disturbance is None else disturbance
-        crit = self.disturbance_criteria if dist and self.disturbance_criteria else self.criteria
-        checks = [c.evaluate(traj) for c in crit]
+        checks = [c.evaluate(traj) for c in self.criteria_for(traj, disturbance=disturbance)]
         passed = traj.ok and all(c["passed"] for c in checks)
         return {"passed": bool(passed), "status": traj.status, "checks": checks}
 
