@@ -3,7 +3,6 @@ mpc_loop_seed, against the issue's targets on fixed seeds; plan constraint satis
 the MPC's contract (bounded finite thrusts from any state, failed QPs never applied);
 and smoke runs of the scripts."""
 
-import dataclasses
 import importlib.util
 import sys
 from pathlib import Path
@@ -12,7 +11,6 @@ import numpy as np
 import pytest
 
 import quadsim
-from controllers.mpc import MPC
 from controllers.sqp import SQPStatus
 from quadsim.scenarios import loop as L
 
