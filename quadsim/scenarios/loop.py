@@ -14,9 +14,12 @@ r"""``sqp_loop``, ``mpc_loop``, ``mpc_loop_seed`` (issue 5; seed 000, parameter 
   at the origin for 1 s.
 * ``mpc_loop``: receding-horizon MPC (N = 50, RTI by default) following a
   repeating feasible loop for 10 s: the reference is an SQP plan of five 2 s
-  loops (the same guide circle at constant rate after a 1 s ramp) from rest
-  at the origin, with a 50-step tail for the last horizons.  ``y >= 0`` is an
-  exact L1 penalty (slack), so no push makes the QP infeasible.
+  loops (the same guide circle at constant rate after a 1 s ramp, its bottom
+  lifted to 0.3 m during the ramp so that a downward kick at the bottom of a
+  loop can be caught above y = 0) from rest at the origin, with a 50-step
+  tail for the last horizons.  ``y >= 0`` is an exact L1 penalty (slack), so
+  no push makes the QP infeasible; the MPC estimates the thrust gain (a mass
+  error) online (``controllers/mpc.py``).
 * ``mpc_loop_seed``: the same MPC on seed 000's time-indexed ellipse
   (``x = cos(-pi/2 + 2 pi k/100)``, ``y = 1.5 (1 + sin(...))``,
   ``theta = 2 pi k/100``), unit weights on position and angle errors; its
