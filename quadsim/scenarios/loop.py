@@ -42,7 +42,7 @@ from ..metrics import distance_after_kicks, position_error, thrust_violation, tr
 from ..params import get_params
 from .base import Criterion, Scenario
 
-__all__ = ["build", "LOOP_DESIGN", "MPC_DESIGN", "loop_guide", "design_loop", "repeating_loop",
+__all__ = ["build", "PlanTracker", "LOOP_DESIGN", "MPC_DESIGN", "loop_guide", "design_loop", "repeating_loop",
            "seed_reference", "loop_cost", "closed_loop_cost", "full_horizon_optimum"]
 
 METHOD = "rk4"
@@ -260,6 +260,30 @@ def _rotation_at(traj, k: int) -> float:
     return float(traj.states[min(k, len(traj.states) - 1), 4])
 
 
+class PlanTracker:
+    """A tracking controller plus the part of the SQP plan still ahead (``plan``, drawn by the recorder).
+
+    Args:
+        tracker: ``ctrl(z, i) -> u`` (the TVLQR about the plan).
+        z_plan: ``[T + 1, 6]`` planned states.
+        horizon: rows of the plan exposed at each step.
+    """
+
+    def __init__(self, tracker, z_plan, horizon: int = 50):
+        self.tracker = tracker
+        self.z_plan = np.asarray(z_plan, float)
+        self.horizon = int(horizon)
+        self.plan = self.z_plan[: self.horizon + 1]
+        self.info: dict = {}
+
+    def __call__(self, z, i):
+        u = self.tracker(z, i)
+        k = int(np.clip(i, 0, len(self.z_plan) - 1))
+        self.plan = self.z_plan[k:k + self.horizon + 1]
+        self.info = dict(getattr(self.tracker, "info", {}) or {})
+        return u
+
+
 def _sqp_loop_controller(sc):
     from controllers.tvlqr import TVLQRController, plan_tvlqr
 
@@ -267,7 +291,7 @@ def _sqp_loop_controller(sc):
     d = LOOP_DESIGN
     plan = plan_tvlqr(sc.params, z, u, np.diag(d["tvlqr_Q"]), d["tvlqr_R"] * np.eye(2), method=METHOD,
                       Qi=d["tvlqr_Qi"], integral_idx=(0, 2))
-    return TVLQRController(sc.params, plan, allocation="weighted", integral_limit=0.5)
+    return PlanTracker(TVLQRController(sc.params, plan, allocation="weighted", integral_limit=0.5), z)
 
 
 def _mpc_controller(sc, mode: str = "rti"):
