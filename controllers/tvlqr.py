@@ -36,12 +36,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from quadsim.params import PlanarParams
-from quadsim.planar import NX, discrete_step, jacobians
+from quadsim.planar import NX, TH, discrete_step, jacobians
 
-from .lqr import dlqr, integral_augmented, lqr_control, state_error
+from .lqr import allocate_weighted, dlqr, integral_augmented, lqr_control, state_error
 from .riccati import backward_pass
 
-__all__ = ["TVLQRPlan", "plan_tvlqr", "TVLQRController"]
+__all__ = ["TVLQRPlan", "plan_tvlqr", "TVLQRController", "RecoveryReplanner"]
 
 
 @dataclass(frozen=True)
@@ -188,4 +188,158 @@ class TVLQRController:
             err = state_error(z, plan.z_des[nr])[idx]
             self.eta = np.clip(self.eta + self.p.dt * err, -self.integral_limit, self.integral_limit)
         self.info = {"saturated": float(saturated)}
+        return u
+
+
+class RecoveryReplanner:
+    r"""Receding-horizon, control-limited LQ tracking that re-plans from the measured state.
+
+    The linear trackers above recover from the course's kicks (up to 1 m/s on
+    vx, vy and 1 rad/s at once) exponentially; getting back near the reference
+    by a deadline needs the thrust limits *in* the problem.  This controller
+    solves, from the measured state ``z_i``, the finite-horizon problem::
+
+        min  sum_{n=0}^{H-1} 1/2 |z_n - zdes_{i+n}|^2_{W_n Q} + 1/2 |u_n - ubar_{i+n}|^2_R
+             + 1/2 |z_H - zdes_{i+H}|^2_{P_inf}
+        s.t. z_{n+1} = F_mhat(z_n, u_n),  u_min <= u_n <= u_max,
+
+    by box-constrained iLQR (:func:`controllers.ilqr.ilqr`, whose backward pass
+    is the shared :func:`controllers.riccati.backward_pass`), with:
+
+    * *recovery-deadline weights* ``W_n = deadline_factor`` for the stages at
+      least ``deadline_steps`` after the last detected kick, 1 before: the
+      plan may trade tracking just after a kick for being back by the
+      deadline (a quadratic cost with constant weights recovers
+      exponentially and misses it);
+    * *kick detection* by the one-step prediction error of the model,
+      ``max(|dvx|, |dvy|, |domega|/2) > kick_threshold``: a kick starts a
+      fully converged solve (``max_iter``) warm-started with the reference
+      controls; otherwise the plan is re-solved every ``every`` steps from the
+      measured state with ``warm_iter`` iterations warm-started with the
+      shifted plan (real-time iteration);
+    * *thrust-gain (mass) estimate*: the plant's mass is unknown; from the
+      measured velocity change, ``dv/dt + g e_y = b T n(theta)`` with
+      ``b = 1/m``, ``b`` is estimated by exponentially forgetting least
+      squares (factor ``forget``, kick steps excluded),
+      ``bhat = sum T n.(dv/dt + g e_y) / sum T^2``; the planning model uses
+      ``mhat = 1/bhat`` (clipped to [0.5, 2] x the model's) and its hover thrust;
+    * between re-plans the plan is tracked by TVLQR gains along it
+      (:func:`controllers.ilqr.tracking_gains`, weights ``Q_track``,
+      ``R_track``, terminal the stationary cost-to-go), and the wrench goes
+      through the weighted allocation of :mod:`controllers.lqr`.
+
+    Before the first solve and if a plan runs out, ``base`` (e.g. the
+    :class:`TVLQRController`) is used.  ``info``: ``replan`` (1 on a solve
+    step), ``iterations``, ``mass_estimate`` [kg], ``solve_time`` [s].
+
+    Args:
+        base: fallback controller ``base(z, i)``.
+        params: model parameters.
+        z_des: ``[M, 6]`` desired states, ``u_ref: [M, 2]`` their thrusts (held beyond ``M``).
+        Q, R: planning weights; Q_track, R_track: tracking weights (default Q, R).
+    """
+
+    def __init__(self, base, params: PlanarParams, z_des, u_ref, Q, R, *, Q_track=None, R_track=None,
+                 horizon: int = 100, every: int = 2, max_iter: int = 30, warm_iter: int = 3,
+                 deadline_steps: int = 80, deadline_factor: float = 10.0, kick_threshold: float = 0.25,
+                 forget: float = 0.98, torque_weight: float = 3.95, estimate_mass: bool = True):
+        from .ilqr import PlanarModel
+
+        self.base, self.p = base, params
+        self.z_des, self.u_ref = np.asarray(z_des, float), np.asarray(u_ref, float)
+        self.Q, self.R = np.asarray(Q, float), np.asarray(R, float)
+        self.Q_track = self.Q if Q_track is None else np.asarray(Q_track, float)
+        self.R_track = self.R if R_track is None else np.asarray(R_track, float)
+        self.H, self.every, self.max_iter, self.warm_iter = int(horizon), int(every), int(max_iter), int(warm_iter)
+        self.deadline_steps, self.deadline_factor = int(deadline_steps), float(deadline_factor)
+        self.kick_threshold, self.forget = float(kick_threshold), float(forget)
+        self.torque_weight, self.estimate_mass = torque_weight, estimate_mass
+        A, B = jacobians(self.z_des[0], self.u_ref[0], params)
+        self.P_plan = dlqr(A, B, self.Q, self.R).P
+        self.P_track = dlqr(A, B, self.Q_track, self.R_track).P
+        self._model_cls = PlanarModel
+        self.reset()
+
+    def reset(self):
+        self.plan = None          # (start step, zs [H+1, 6], us [H, 2], K [H, 2, 6])
+        self.prev = None          # (z, u) of the last call
+        self.i_kick = 0
+        self.b_num = self.b_den = 0.0
+        self.mass_estimate = self.p.mass
+        self.info = {"replan": 0.0, "iterations": 0.0, "mass_estimate": self.p.mass, "solve_time": 0.0}
+        if hasattr(self.base, "reset"):
+            self.base.reset()
+
+    def _window(self, i, n):
+        idx = np.arange(i, i + n)
+        return (self.z_des[np.minimum(idx, len(self.z_des) - 1)],
+                self.u_ref[np.minimum(idx, len(self.u_ref) - 1)])
+
+    def _update_estimate(self, z):
+        zp, up = self.prev
+        T = float(up[0] + up[1])
+        n = np.array([-np.sin(zp[TH]), np.cos(zp[TH])])
+        acc = (z[[1, 3]] - zp[[1, 3]]) / self.p.dt + np.array([0.0, self.p.gravity])
+        self.b_num = self.forget * self.b_num + T * float(n @ acc)
+        self.b_den = self.forget * self.b_den + T * T
+        if self.b_den > 1.0 and self.b_num > 0:
+            self.mass_estimate = float(np.clip(self.b_den / self.b_num, 0.5 * self.p.mass, 2.0 * self.p.mass))
+
+    def _solve(self, z, i, warm):
+        from quadsim.costs import QuadraticCost
+
+        from .ilqr import ilqr, tracking_gains
+
+        H = self.H
+        pm = self.p.replace(mass=self.mass_estimate) if self.estimate_mass else self.p
+        model = self._model_cls(pm)
+        zr, ur = self._window(i, H + 1)
+        ur = ur[:H] * (pm.mass / self.p.mass)
+        Q = np.broadcast_to(self.Q, (H + 1, NX, NX)).copy()
+        late = (i + np.arange(H + 1) - self.i_kick) >= self.deadline_steps
+        Q[late] *= self.deadline_factor
+        Q[-1] = self.P_plan * (self.deadline_factor if late[-1] else 1.0)
+        cost = QuadraticCost(Q=Q, z_ref=zr, R=np.broadcast_to(self.R, (H, 2, 2)).copy(), u_ref=ur)
+        guess = ur.copy() if warm is None else warm
+        res = ilqr(model, cost, z, guess, max_iter=self.max_iter if warm is None else self.warm_iter,
+                   rtol=1e-3)
+        K = tracking_gains(model, res.zs, res.us, self.Q_track, self.R_track, QN=self.P_track)
+        self.plan = (i, res.zs, res.us, K)
+        return res.iterations
+
+    def __call__(self, z, i):
+        import time
+
+        t0 = time.perf_counter()
+        z = np.asarray(z, float)
+        if not np.all(np.isfinite(z)):
+            z = self._window(i, 1)[0][0].copy()
+        kicked = i == 0 or self.prev is None
+        if self.prev is not None:
+            zp = discrete_step(self.prev[0], self.prev[1], self.p.replace(mass=self.mass_estimate))
+            dv = z[[1, 3, 5]] - zp[[1, 3, 5]]
+            kicked = kicked or max(abs(dv[0]), abs(dv[1]), 0.5 * abs(dv[2])) > self.kick_threshold
+            if not kicked and self.estimate_mass:
+                self._update_estimate(z)
+        iters, solved = 0, False
+        if kicked:
+            self.i_kick = i
+            iters, solved = self._solve(z, i, None), True
+        elif self.plan is not None and self.every and (i - self.plan[0]) % self.every == 0:
+            j = i - self.plan[0]
+            if j < len(self.plan[2]):
+                warm = np.vstack([self.plan[2][j:], np.repeat(self.plan[2][-1:], j, axis=0)])
+                iters, solved = self._solve(z, i, warm), True
+        if self.plan is not None and i - self.plan[0] < len(self.plan[2]):
+            j = i - self.plan[0]
+            _, zs, us, K = self.plan
+            u = us[j] + K[j] @ state_error(z, zs[j])
+            u = allocate_weighted(u[0] + u[1], self.p.arm * (u[0] - u[1]), self.p, self.torque_weight)
+            u = np.clip(u, self.p.u_min, self.p.u_max)   # the allocation's roundoff (1e-16)
+        else:
+            self.plan = None
+            u = np.asarray(self.base(z, i), float)
+        self.prev = (z, u)
+        self.info = {"replan": float(solved), "iterations": float(iters), "mass_estimate": self.mass_estimate,
+                     "solve_time": time.perf_counter() - t0}
         return u

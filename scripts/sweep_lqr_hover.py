@@ -10,6 +10,16 @@ finite.  Prints a table (worst, median, p90 over seeds) and writes
     .venv/bin/python scripts/sweep_lqr_hover.py              # 100 seeds, the target cases
     .venv/bin/python scripts/sweep_lqr_hover.py --mass-study # + mass x0.5..x1.6, 20 seeds
     .venv/bin/python scripts/sweep_lqr_hover.py --quick      # smoke test
+    .venv/bin/python scripts/sweep_lqr_hover.py --bound 60,93,86 --bound-mass 0.8
+
+``--bound SEEDS`` computes, for each kick of those seeds, physical reference
+points instead (:func:`kick_bound`): what an open-loop optimal thrust sequence
+in [u_min, u_max]^2 achieves on the true plant (mass known exactly, no lag),
+starting at rest at the origin when the kick arrives: ``reach``, the distance
+0.9 s after the kick when only that instant counts, and ``hold``, the largest
+distance from 0.9 s to 1.5 s when the drone must stay back.  Found by
+box-constrained iLQR from several initial guesses: local optima, so each is
+what is known to be achievable, not a proven lower bound.
 """
 
 from __future__ import annotations
@@ -52,6 +62,62 @@ def run_one(args):
     }
 
 
+def kick_bound(p, kick, steps: int = 90, stay: int = 60):
+    """Reference points [m] for one kick from rest at the origin, on the true plant ``p``.
+
+    Box-constrained iLQR (``controllers.ilqr``, RK4 model, 5 initial guesses,
+    the best local optimum kept).  Returns ``(reach, hold)``:
+
+    * ``reach``: the distance ``steps`` after the kick when only that instant
+      counts (terminal cost on the position alone).  The optimum typically
+      *swings through* the origin at several m/s, which is not a recovery.
+    * ``hold``: the largest distance over ``[steps, steps + stay]`` when the
+      position is penalized on that whole window and the drone must be at rest
+      at its end: being back *and staying* back.
+    """
+    from controllers.ilqr import PlanarModel, ilqr
+    from quadsim.costs import QuadraticCost
+
+    model = PlanarModel(p, "rk4")
+    z0 = np.zeros(6)
+    z0[[1, 3, 5]] = kick
+    out = []
+    for N, mode in ((steps, "reach"), (steps + stay, "hold")):
+        Q = np.zeros((N + 1, 6, 6))
+        Q[:] = np.diag([0, 0, 0, 0, 1e-3, 1e-3])
+        Q[steps:] = np.diag([1e4, 0, 1e4, 0, 1e-3, 1e-3])
+        if mode == "hold":
+            Q[-1] = np.diag([1e4, 1e3, 1e4, 1e3, 1e2, 10.0])
+        hover = np.full((N, 2), 0.5 * p.mass * p.gravity)
+        cost = QuadraticCost(Q=Q, z_ref=np.zeros((N + 1, 6)), R=np.broadcast_to(1e-4 * np.eye(2), (N, 2, 2)).copy(),
+                             u_ref=hover)
+        best = None
+        for guess in (hover, 0.3 * hover, 2.0 * hover, np.tile([p.u_max, p.u_min], (N, 1)),
+                      np.tile([p.u_min, p.u_max], (N, 1))):
+            r = ilqr(model, cost, z0, np.asarray(guess, float), max_iter=400)
+            if best is None or r.cost < best.cost:
+                best = r
+        d = np.hypot(best.zs[:, 0], best.zs[:, 2])
+        out.append(float(d[steps] if mode == "reach" else np.max(d[steps:])))
+    return tuple(out)
+
+
+def bound_study(seeds, mass):
+    import quadsim
+    from quadsim.disturbance import CourseDisturbance
+
+    p0 = quadsim.get_params("ilqr2022")
+    p = p0.replace(mass=p0.mass * mass)
+    rows = []
+    for s in seeds:
+        d = CourseDisturbance(p.dt, 1000, (1, 3, 5), seed=s)
+        b = np.array([kick_bound(p, d.kick(i)) for i in range(0, 1000, 100)])
+        rows.append({"seed": s, "mass": mass, "reach_m": b[:, 0].tolist(), "hold_m": b[:, 1].tolist()})
+        print(f"mass x{mass} seed {s}: worst kick: reach {b[:, 0].max():.3f} m, hold {b[:, 1].max():.3f} m "
+              f"(hold per kick {np.round(b[:, 1], 3).tolist()})", flush=True)
+    return rows
+
+
 def summarize(rows):
     out = []
     for case in dict.fromkeys(r["case"] for r in rows):
@@ -74,8 +140,15 @@ def main(argv=None):
     ap.add_argument("--mass-study", action="store_true")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--quick", action="store_true", help="2 seeds, the nominal case only")
+    ap.add_argument("--bound", type=str, default=None, help="comma-separated seeds: physical bound study")
+    ap.add_argument("--bound-mass", type=float, default=1.0)
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "sweep_lqr_hover")
     a = ap.parse_args(argv)
+    if a.bound:
+        rows = bound_study([int(s) for s in a.bound.split(",")], a.bound_mass)
+        a.out.mkdir(parents=True, exist_ok=True)
+        (a.out / f"bound_mass{a.bound_mass:g}.json").write_text(json.dumps(rows, indent=1))
+        return rows
     jobs = []
     if a.quick:
         jobs = [({}, s) for s in range(2)]

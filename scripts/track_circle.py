@@ -23,7 +23,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def study(n_seeds: int, out: Path, workers: int = 2):
+def study(n_seeds: int, out: Path, workers: int = 1):
     """tvlqr_circle: recovery from kicks over seeds (mass x0.8, x1, x1.2) and RMS over a mass range."""
     from concurrent.futures import ProcessPoolExecutor
 
@@ -87,11 +87,12 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="tvlqr_circle only, 2 s, no files but the npz")
     ap.add_argument("--study", type=int, default=0, metavar="SEEDS",
                     help="only the kick-recovery and mass study over SEEDS seeds")
+    ap.add_argument("--workers", type=int, default=1, help="processes for --study")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "track_circle")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     if a.study:
-        return study(a.study, a.out)
+        return study(a.study, a.out, a.workers)
     names = ["tvlqr_circle"] if a.quick else ["tvlqr_circle", "tvlqr_circle_pi4"]
     variants = ["flat"] + (["naive"] if a.compare_naive else [])
     results = {}

@@ -5,7 +5,7 @@ import pytest
 
 import quadsim
 from controllers.lqr import dlqr
-from controllers.tvlqr import TVLQRController, plan_tvlqr
+from controllers.tvlqr import RecoveryReplanner, TVLQRController, plan_tvlqr
 from quadsim.params import get_params
 from quadsim.planar import discrete_step, hover_control, jacobians
 from quadsim.references import circle, flat_reference, naive_reference
@@ -114,7 +114,8 @@ def test_circle_rms_within_1cm_on_mujoco(circle_runs, mass):
 
 def test_circle_recovers_from_kicks(circle_runs):
     """What the tracker achieves under the course kicks: no divergence, thrust in range,
-    back within 5 cm within 1 s of most kicks and within 15 cm 1 s after every kick."""
+    back within 5 cm within 1 s of most kicks and within 15 cm 1 s after every kick (the plain
+    TVLQR tracker, without the re-planner, already meets these: 60 % and 15 cm)."""
     sc, runs = circle_runs
     rec = np.concatenate([recovery_times(t) for t in runs["kicks"]])
     for traj in runs["kicks"]:
@@ -123,12 +124,30 @@ def test_circle_recovers_from_kicks(circle_runs):
     assert np.mean(rec <= 1.0) >= 0.6, rec
 
 
-@pytest.mark.xfail(strict=True, reason="issue 3 target not met: the worst kicks need > 1 s to get "
-                   "back within 5 cm (docs/lqr.md, 'Left open')")
 def test_circle_back_within_5cm_within_1s_of_every_kick(circle_runs):
+    """Issue 3 on the fixed seeds 0 and 1 (20 kicks), with the re-planner (the 20-seed figure,
+    not every kick, is in docs/lqr.md)."""
     sc, runs = circle_runs
     rec = np.concatenate([recovery_times(t) for t in runs["kicks"]])
     assert np.all(rec <= 1.0), rec
+
+
+def test_replanner_estimates_the_plant_mass_and_stays_in_range_on_the_model_plant():
+    """The re-planner's thrust-gain estimate converges to the plant's true mass (the model
+    plant with mass x0.8: 0.48 kg, unknown to the controller), and every command is a finite
+    thrust pair inside [0, 10] while it recovers from the kicks."""
+    sc = quadsim.scenario("tvlqr_circle")
+    ctrl = sc.controller()
+    assert isinstance(ctrl, RecoveryReplanner)
+    traj = quadsim.simulate(sc, ctrl, plant="model", disturbance=True, mismatch={"mass": 0.8}, seed=3,
+                            duration=3.0)
+    assert traj.ok and np.all(np.isfinite(traj.controls))
+    assert np.all((traj.controls >= 0) & (traj.controls <= 10))
+    m = traj.solver["mass_estimate"]
+    assert abs(m[-1] - 0.8 * P.mass) < 0.01 * P.mass, m[-1]
+    # A kick (every 1 s) triggers a converged solve; the steps between are warm re-solves.
+    kicks = np.asarray(traj.kick_steps)
+    assert np.all(traj.solver["replan"][kicks[kicks + 1 < len(traj.controls)] + 1] == 1)
 
 
 def test_pi4_tracks_position_but_cannot_hold_theta():

@@ -26,7 +26,7 @@ from ..params import get_params
 from ..references import circle, flat_reference, naive_reference
 from .base import Criterion, Scenario
 
-__all__ = ["build", "HOVER_DESIGN", "CIRCLE_DESIGN", "hover_controller", "circle_plan",
+__all__ = ["build", "HOVER_DESIGN", "CIRCLE_DESIGN", "CIRCLE_REPLAN", "hover_controller", "circle_plan",
            "recovery_times", "worst_distance_after_kicks"]
 
 STEPS = 1000
@@ -48,6 +48,15 @@ CIRCLE_DESIGN = dict(
     Q=HOVER_DESIGN["Q"], R=HOVER_DESIGN["R"], Qi=HOVER_DESIGN["Qi"], integral_idx=(2,),
     tilt_limit=HOVER_DESIGN["tilt_limit"], rate_limit=HOVER_DESIGN["rate_limit"],
     torque_weight=HOVER_DESIGN["torque_weight"], method="euler",
+)
+
+# tvlqr_circle recovery: the receding-horizon, control-limited re-planner
+# (controllers.tvlqr.RecoveryReplanner) around the TVLQR plan; docs/lqr.md.
+CIRCLE_REPLAN = dict(
+    Q=(500.0, 5.0, 500.0, 5.0, 2.0, 0.2),       # planning weights [x, vx, y, vy, theta, omega]
+    R=0.02,                                      # per rotor
+    horizon=100, every=2, max_iter=30, warm_iter=3,
+    deadline_steps=80, deadline_factor=10.0,     # weights x10 from 0.8 s after a kick
 )
 
 
@@ -86,13 +95,23 @@ def circle_plan(p, *, theta=None, linearize="flat", design=None, steps=STEPS):
     return z_des, plan
 
 
-def _tvlqr_controller(sc):
-    from controllers.tvlqr import TVLQRController
+def _tvlqr_controller(sc, replan=None):
+    """The scenario's controller: the TVLQR tracker, wrapped in the re-planner when the
+    scenario says so (``extras["replan"]``, a :data:`CIRCLE_REPLAN`-like dict, or None)."""
+    from controllers.tvlqr import RecoveryReplanner, TVLQRController
 
     d = sc.extras["design"]
-    return TVLQRController(sc.params, sc.extras["plan"](), allocation="weighted",
+    base = TVLQRController(sc.params, sc.extras["plan"](), allocation="weighted",
                            torque_weight=d["torque_weight"], tilt_limit=d["tilt_limit"],
                            rate_limit=d["rate_limit"], tilt_schedule=True)
+    r = sc.extras.get("replan") if replan is None else replan
+    if not r:
+        return base
+    plan = base.gains
+    r = dict(r)
+    Q, R = np.diag(r.pop("Q")), r.pop("R") * np.eye(2)
+    return RecoveryReplanner(base, sc.params, plan.z_des, plan.u_bar, Q, R, Q_track=np.diag(d["Q"]),
+                             R_track=d["R"] * np.eye(2), torque_weight=d["torque_weight"], **r)
 
 
 def worst_distance_after_kicks(traj, delay: float = 0.9) -> float:
@@ -174,7 +193,8 @@ def build(name: str) -> Scenario:
         x0 = flat_reference(circle(1.0, 10.0), p, 0).states[0]
         common = dict(name=name, params=p, x0=x0, steps=STEPS, controller_factory=_tvlqr_controller,
                       reference=reference, envelope=[{"mass": 0.8}, {"mass": 1.2}],
-                      extras={"plan": plan, "design": dict(CIRCLE_DESIGN), "theta_des": theta})
+                      extras={"plan": plan, "design": dict(CIRCLE_DESIGN), "theta_des": theta,
+                              "replan": dict(CIRCLE_REPLAN) if theta is None else None})
         if name == "tvlqr_circle":
             return Scenario(
                 description=("Time-varying LQ tracking of the unit circle (once round in 10 s), "
