@@ -1,0 +1,48 @@
+"""``chardonnay_seated`` closed loop on the MuJoCo plant (issue 6 targets), and the NLMPC's
+cup-mass estimate and first-plan cache.
+
+The seated targets: at least 82.0 % kept under the course rule, the rod force never
+above -1 N at any physics step, the apparent gravity into the cup throughout
+(accelerometer), rest at (4, 0) within 5 cm, 5 cm/s and 0.05 rad at t = 2 s,
+thrust in [0, 80] N.
+"""
+
+import numpy as np
+import pytest
+
+import quadsim
+from quadsim import spill
+from quadsim.scenarios.chardonnay import terminal_errors
+
+
+@pytest.fixture(scope="module")
+def seated_run():
+    sc = quadsim.scenario("chardonnay_seated")
+    ctrl = sc.controller()
+    return sc, quadsim.simulate(sc, controller=ctrl, plant="mujoco"), ctrl
+
+
+def test_chardonnay_seated_targets_on_mujoco(seated_run):
+    sc, traj, _ = seated_run
+    assert traj.fine is not None and len(traj.fine) == 20 * sc.steps + 1  # every physics step
+    assert spill.kept_percent(traj) >= 82.0
+    assert spill.max_rod_force(traj) <= -1.0
+    ps = spill.physical_spill(traj)
+    assert ps.fraction_out == 0.0
+    err = terminal_errors(traj)
+    assert err["rn"] <= 0.05 and err["rd"] <= 0.05
+    assert err["speed"] <= 0.05 and err["angle"] <= 0.05
+    assert np.all((traj.controls >= 0) & (traj.controls <= 80)) and not traj.clipped.any()
+    assert sc.evaluate(traj)["passed"]
+
+
+def test_cup_mass_estimate_finds_the_plants_cup(seated_run):
+    """On a plant whose cup is 10 % heavier the controller's model ends with the plant's mass,
+    and the second controller of the same scenario reuses the first plan (no second first solve)."""
+    sc, nominal, ctrl = seated_run
+    assert ctrl.p.mc == pytest.approx(sc.params.mc, rel=1e-6)   # nominal plant: nominal mass kept
+    ctrl2 = sc.controller()
+    traj = quadsim.simulate(sc, controller=ctrl2, plant="mujoco", mismatch={"cup_mass": 1.1}, duration=0.1)
+    assert traj.solver["first_plan_cached"][0] == 1.0
+    np.testing.assert_allclose(traj.controls[0], nominal.controls[0], atol=1e-12)  # the same first plan
+    assert ctrl2.p.mc == pytest.approx(1.1 * sc.params.mc, rel=1e-4)
