@@ -10,6 +10,7 @@ are centred on the linearization point) next to the flat one.
 
     .venv/bin/python scripts/track_circle.py [--seed 0] [--mismatch mass=0.8] [--compare-naive] [--quick]
     .venv/bin/python scripts/track_circle.py --study 20     # kick recovery over 20 seeds, mass study
+    .venv/bin/python scripts/track_circle.py --bound 0,1,2,3,4 --bound-mass 0.8   # physical reference points
 """
 
 from __future__ import annotations
@@ -52,6 +53,62 @@ def study(n_seeds: int, out: Path, workers: int = 1):
     return table
 
 
+def circle_kick_bound(p_true, k0: int, kick, *, steps: int = 99, stay: int = 51):
+    """Open-loop reference points [m] for the kick after step ``k0``, from the reference state.
+
+    Box-constrained iLQR (RK4 model of the true plant ``p_true``, 5 initial
+    guesses, best local optimum) on the time-indexed flat reference:
+    ``(reach, hold)`` = the error ``steps`` after the kick when only that
+    instant counts, and the largest error over ``[steps, steps + stay]`` when
+    the error is penalized on that window and the drone is back on the
+    reference state at its end.
+    """
+    import quadsim
+    from controllers.ilqr import PlanarModel, ilqr
+    from quadsim.costs import QuadraticCost
+    from quadsim.references import circle, flat_reference
+
+    p0 = quadsim.get_params("ilqr2022")
+    ref = flat_reference(circle(1.0, 10.0), p0, 1000 + steps + stay + 2)
+    model = PlanarModel(p_true, "rk4")
+    out = []
+    for N, hold in ((steps, False), (steps + stay, True)):
+        zr = ref.states[k0 + 1: k0 + 2 + N]
+        ur = ref.controls[k0 + 1: k0 + 1 + N] * (p_true.mass / p0.mass)
+        z0 = zr[0].copy()
+        z0[[1, 3, 5]] += kick
+        Q = np.zeros((N + 1, 6, 6))
+        Q[:] = np.diag([0, 0, 0, 0, 1e-3, 1e-3])
+        Q[steps:] = np.diag([1e4, 0, 1e4, 0, 1e-3, 1e-3])
+        if hold:
+            Q[-1] = np.diag([1e4, 1e3, 1e4, 1e3, 1e2, 10.0])
+        cost = QuadraticCost(Q=Q, z_ref=zr, R=np.broadcast_to(1e-4 * np.eye(2), (N, 2, 2)).copy(), u_ref=ur)
+        best = None
+        for g in (ur, 0.3 * ur, 2.0 * ur, np.tile([10.0, 0.0], (N, 1)), np.tile([0.0, 10.0], (N, 1))):
+            r = ilqr(model, cost, z0, np.asarray(g, float), max_iter=400)
+            if best is None or r.cost < best.cost:
+                best = r
+        e = np.hypot(*(best.zs[:, [0, 2]] - zr[:, [0, 2]]).T)
+        out.append(float(e[steps] if not hold else np.max(e[steps:])))
+    return tuple(out)
+
+
+def bound_study(seeds, mass):
+    import quadsim
+    from quadsim.disturbance import CourseDisturbance
+
+    p0 = quadsim.get_params("ilqr2022")
+    p = p0.replace(mass=p0.mass * mass)
+    rows = []
+    for s in seeds:
+        d = CourseDisturbance(p.dt, 1000, (1, 3, 5), seed=s)
+        b = np.array([circle_kick_bound(p, k, d.kick(k)) for k in range(0, 1000, 100)])
+        rows.append({"seed": s, "mass": mass, "reach_m": b[:, 0].tolist(), "hold_m": b[:, 1].tolist()})
+        print(f"mass x{mass} seed {s}: worst kick: reach {b[:, 0].max():.3f} m, hold {b[:, 1].max():.3f} m "
+              f"(hold per kick {np.round(b[:, 1], 3).tolist()})", flush=True)
+    return rows
+
+
 def _kick_run(job):
     import quadsim
     from quadsim.metrics import distance_after_kicks
@@ -88,11 +145,18 @@ def main(argv=None):
     ap.add_argument("--study", type=int, default=0, metavar="SEEDS",
                     help="only the kick-recovery and mass study over SEEDS seeds")
     ap.add_argument("--workers", type=int, default=1, help="processes for --study")
+    ap.add_argument("--bound", type=str, default=None, metavar="SEEDS",
+                    help="comma-separated seeds: open-loop optimal reach/hold reference points per kick")
+    ap.add_argument("--bound-mass", type=float, default=1.0)
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "track_circle")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     if a.study:
         return study(a.study, a.out, a.workers)
+    if a.bound:
+        rows = bound_study([int(x) for x in a.bound.split(",")], a.bound_mass)
+        (a.out / f"bound_mass{a.bound_mass:g}.json").write_text(json.dumps(rows, indent=1))
+        return rows
     names = ["tvlqr_circle"] if a.quick else ["tvlqr_circle", "tvlqr_circle_pi4"]
     variants = ["flat"] + (["naive"] if a.compare_naive else [])
     results = {}
