@@ -165,7 +165,7 @@ class NLMPCOptions:
     trust_region: tuple = ()
     cache_first_plan: bool = True
     estimate_cup_mass: bool = True
-    mass_prior_weight: float = 1e-4
+    mass_prior_weight: float = 1e-6
     model_change_iterations: int = 6
     model_change_proximal: float = 0.0
 

@@ -37,12 +37,16 @@ def test_chardonnay_seated_targets_on_mujoco(seated_run):
 
 
 def test_cup_mass_estimate_finds_the_plants_cup(seated_run):
-    """On a plant whose cup is 10 % heavier the controller's model ends with the plant's mass,
-    and the second controller of the same scenario reuses the first plan (no second first solve)."""
+    """The controller's model keeps the nominal cup on the nominal plant; on a plant whose cup
+    is 10 % heavier its model has the plant's cup after a few steps; a second controller of the
+    same scenario reuses the first plan (``chardonnay``: its re-solves are the cheaper ones)."""
     sc, nominal, ctrl = seated_run
-    assert ctrl.p.mc == pytest.approx(sc.params.mc, rel=1e-6)   # nominal plant: nominal mass kept
+    assert ctrl.p.mc == pytest.approx(sc.params.mc, rel=1e-4)
+    sc = quadsim.scenario("chardonnay")
+    first = quadsim.simulate(sc, controller=sc.controller(), plant="mujoco", duration=0.02)
     ctrl2 = sc.controller()
     traj = quadsim.simulate(sc, controller=ctrl2, plant="mujoco", mismatch={"cup_mass": 1.1}, duration=0.1)
     assert traj.solver["first_plan_cached"][0] == 1.0
-    np.testing.assert_allclose(traj.controls[0], nominal.controls[0], atol=1e-12)  # the same first plan
+    np.testing.assert_allclose(traj.controls[0], first.controls[0], atol=1e-12)  # the same first plan
     assert ctrl2.p.mc == pytest.approx(1.1 * sc.params.mc, rel=1e-4)
+    assert ctrl2.mass_estimates[0] == pytest.approx(1.1 * sc.params.mc, rel=1e-3)  # from one transition

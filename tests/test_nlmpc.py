@@ -81,8 +81,9 @@ def test_controller_returns_finite_bounded_thrusts_far_from_its_plan(chardonnay_
     u = ctrl(np.array([1.0, -1.0, 0.4, 2.0, -0.3, 1.0, -0.5, 0.3]), 99)
     assert u.shape == (2,) and np.all(np.isfinite(u)) and np.all((u >= 0) & (u <= 80))
     assert set(ctrl.info) >= {"solve_time", "iterations", "status"}
-    u = ctrl(TARGET, 140)  # after the manoeuvre: hold the target
-    np.testing.assert_allclose(u, ch.hover_control(P), atol=1e-9)
+    u = ctrl(TARGET, 140)  # after the manoeuvre: hold the target, at the model's (estimated) cup mass
+    assert ctrl.p.mc == pytest.approx(P.mc, rel=1e-4)  # nominal plant: the estimate stays nominal
+    np.testing.assert_allclose(u, ch.hover_control(ctrl.p), atol=1e-9)
 
 
 @pytest.fixture(scope="module")
