@@ -213,15 +213,7 @@ def test_waypoint_targets_on_mujoco(mujoco_runs, name):
     assert not np.any(sat & ~on_bound)
 
 
-def _script(name):
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from support import load_script as _script  # noqa: E402
 
 
 def test_ilqr_flip_script_smoke(tmp_path, plans):

@@ -4,11 +4,11 @@ the MPC's contract (bounded finite thrusts from any state, failed QPs never appl
 and smoke runs of the scripts."""
 
 import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from support import load_script
 
 import quadsim
 from controllers.sqp import SQPStatus
@@ -157,11 +157,7 @@ def test_a_failed_qp_is_never_applied(mpc_loop, monkeypatch):
 
 
 def _run_script(name, *args):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
-    return mod.main(list(args))
+    return load_script(name).main(list(args))
 
 
 def test_scripts_smoke(tmp_path):

@@ -7,6 +7,7 @@ import pytest
 
 from controllers.qp import DenseQP, QPStatus, condense, condensed_cost, stage_rows
 from controllers.riccati import box_qp
+from support import double_integrator
 from controllers.sqp import OCP, SQP, QuadraticCost, SQPOptions, SQPStatus, StageConstraint
 
 RNG = np.random.default_rng(5)
@@ -133,15 +134,7 @@ def test_no_dual_guess_solves_where_an_explicit_zero_guess_stalls():
 def test_sparse_stacked_backend_gives_the_same_solution():
     """The stacked (multiple-shooting) QP on ProxSuite sparse, the alternative we measured."""
     N = 15
-    dt = 0.1
-    A = np.array([[1.0, dt], [0.0, 1.0]])
-    B = np.array([[0.5 * dt * dt], [dt]])
-
-    def f(z, u, k):
-        return z @ A.T + u @ B.T
-
-    def jac(z, u, k):
-        return np.broadcast_to(A, (len(k), 2, 2)), np.broadcast_to(B, (len(k), 2, 1))
+    A, B, f, jac = double_integrator(N)
 
     cost = QuadraticCost(Q=np.tile([5.0, 0.1], (N + 1, 1)), zref=np.tile([1.0, 0.0], (N + 1, 1)),
                          R=np.full((N, 1), 0.01), uref=np.zeros((N, 1)))

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from controllers.riccati import backward_pass
+from support import double_integrator
 from controllers.sqp import (OCP, SQP, QuadraticCost, SQPOptions, SQPStatus, StageConstraint,
                              rotating_vector_ocp)
 
@@ -57,17 +58,7 @@ def test_gauss_newton_reaches_the_same_point():
     assert np.max(np.abs(res.u[:, 0] - np.pi / 4)) < 1e-8
 
 
-def _double_integrator(N, dt=0.1):
-    A = np.array([[1.0, dt], [0.0, 1.0]])
-    B = np.array([[0.5 * dt * dt], [dt]])
-
-    def f(z, u, k):
-        return z @ A.T + u @ B.T
-
-    def jac(z, u, k):
-        return np.broadcast_to(A, (len(k), 2, 2)), np.broadcast_to(B, (len(k), 2, 1))
-
-    return A, B, f, jac
+_double_integrator = double_integrator
 
 
 def test_lqr_matches_riccati():

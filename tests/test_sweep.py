@@ -274,13 +274,9 @@ def test_cli_sweep_hover(tmp_path, capsys):
 
 
 def test_bench_script_quick(tmp_path):
-    import importlib.util
-    from pathlib import Path
+    from support import load_script
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / "bench_sweep.py"
-    spec = importlib.util.spec_from_file_location("bench_sweep", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("bench_sweep")
     assert mod.main(["--quick", "--scenario", "hover", "--executors", "inprocess", "--target",
                      "--out", str(tmp_path)]) == 0
     doc = json.loads((tmp_path / "bench_sweep.json").read_text())

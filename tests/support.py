@@ -1,0 +1,34 @@
+"""Shared test helpers (imported as ``from support import ...``; pytest puts tests/ on sys.path)."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load_script(name: str):
+    """Import ``scripts/<name>.py`` as a module (scripts are not a package)."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod  # dataclasses and pickling look the module up by name
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def double_integrator(N: int, dt: float = 0.1):
+    """A discrete double integrator as batched OCP callables: ``(A, B, f, jac)``."""
+    A = np.array([[1.0, dt], [0.0, 1.0]])
+    B = np.array([[0.5 * dt * dt], [dt]])
+
+    def f(z, u, k):
+        return z @ A.T + u @ B.T
+
+    def jac(z, u, k):
+        return np.broadcast_to(A, (len(k), 2, 2)), np.broadcast_to(B, (len(k), 2, 1))
+
+    return A, B, f, jac
