@@ -107,6 +107,8 @@ def main(argv=None) -> None:
     ap.add_argument("--plant", default="mujoco", choices=["mujoco", "model"])
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "chardonnay")
     ap.add_argument("--no-record", action="store_true")
+    ap.add_argument("--true-model", action="store_true",
+                    help="the controller's model has the plant's cup mass (the best a controller could do)")
     ap.add_argument("--quick", action="store_true", help="smoke test: few iterations, 0.1 s of flight")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -122,7 +124,15 @@ def main(argv=None) -> None:
         tag = name + (f"_cd{args.cd:g}" if args.cd is not None else "") + \
             (f"_wind{args.wind:g}" if args.wind else "") + (f"_cup{args.cup_mass:g}" if args.cup_mass != 1 else "")
         opts = {"first_iterations": 2, "iterations": 1} if args.quick else {}
-        ctrl = controller_for(sc, **opts)
+        if args.true_model:
+            from controllers.nlmpc import ChardonnayNLMPC, NLMPCOptions
+            from quadsim.scenarios.chardonnay import STEPS, TARGET
+
+            tag += "_truemodel"
+            ctrl = ChardonnayNLMPC(sc.params.replace(mc=sc.params.mc * args.cup_mass), steps=STEPS,
+                                   target=TARGET, options=NLMPCOptions(**dict(sc.extras["nlmpc_options"], **opts)))
+        else:
+            ctrl = controller_for(sc, **opts)
         traj = quadsim.simulate(sc, controller=ctrl, plant=args.plant, mismatch=mismatch,
                                 duration=0.1 if args.quick else None)
         traj.save(args.out / f"{tag}.npz")
@@ -130,6 +140,11 @@ def main(argv=None) -> None:
         if not args.no_record:
             record_chardonnay(traj, args.out / f"{tag}.rrd", sc)
         rep = report(sc, traj)
+        if ctrl.first_solve:  # the first plan's own optimum: the course rule at the control steps
+            from controllers.nlmpc import S
+
+            rep["first_plan_kept_percent"] = float(100 * (1 - np.tan(ctrl.first_solve[-1].z[-1, S]) / 3.9))
+            print(f"{tag}: first plan keeps {rep['first_plan_kept_percent']:.2f} % (control steps)")
         summary.append(rep)
         ev = rep["evaluation"]
         print(f"{tag}: kept {rep['kept_percent']:.2f} % (leaking {rep['kept_percent_leaking']:.2f} %), "
