@@ -166,13 +166,9 @@ def test_pi4_tracks_position_but_cannot_hold_theta():
 
 
 def test_track_circle_script_smoke(tmp_path):
-    import importlib.util
-    from pathlib import Path
+    from support import load_script
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / "track_circle.py"
-    spec = importlib.util.spec_from_file_location("track_circle", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("track_circle")
     res = mod.main(["--quick", "--compare-naive", "--out", str(tmp_path)])
     assert res["tvlqr_circle/flat/calm"]["position_rms_after_1s_m"] <= 0.01
     assert res["tvlqr_circle/naive/calm"]["position_rms_after_1s_m"] <= 0.01
