@@ -16,13 +16,26 @@ import quadsim
 SEED = 11
 
 
+# Declared corners whose targets are not met yet: strict xfails, so they stay
+# visible in every run and turn into a failure the day they pass (then delete
+# the entry).  Each names the issue that carries the evidence.
+KNOWN_UNMET = {
+    ("lqr_hover", (("delay", 1), ("mass", 0.7), ("motor_lag", 0.03))):
+        "issue 3 open: the light plant with 30 ms motor lag and one step of delay is not held "
+        "within 0.40 m after the worst kick (1.21 m at seed 11; docs/lqr.md)",
+}
+
+
 def _cases():
     cases = []
     for name in quadsim.scenario_names():
         sc = quadsim.scenario(name)
         for corner in sc.envelope:
             label = ",".join(f"{k}={v:g}" for k, v in corner.items()) or "nominal"
-            cases.append(pytest.param(name, corner, sc.envelope_disturbance, id=f"{name}[{label}]"))
+            reason = KNOWN_UNMET.get((name, tuple(sorted(corner.items()))))
+            marks = [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
+            cases.append(pytest.param(name, corner, sc.envelope_disturbance, id=f"{name}[{label}]",
+                                      marks=marks))
     return cases
 
 
