@@ -131,7 +131,7 @@ class NLMPCOptions:
             options and start (the first solve is deterministic): a mismatch envelope changes
             the plant, not the model, so its corners share one first solve.
         estimate_cup_mass: fit the cup mass to the measured transitions (least squares over
-            every step flown so far, one Gauss-Newton step per control step) and use it in
+            every step flown so far, three Gauss-Newton steps per control step) and use it in
             the model of the later re-solves.
         mass_prior_weight: weight of the prior ``mc = params.mc`` in that fit.
         model_change_iterations: SQP iterations of a re-solve right after the model's cup
@@ -483,7 +483,7 @@ class ChardonnayNLMPC:
 
     # ---- the controller --------------------------------------------------------------------
     def _update_mass(self) -> bool:
-        """One Gauss-Newton step of the least-squares cup-mass fit to the flown transitions.
+        """Three Gauss-Newton steps of the least-squares cup-mass fit to the flown transitions.
 
         ``min_m  sum_k |x_{k+1} - f(x_k, u_k; m)|^2 + w (m - m_0)^2`` (``w`` the
         prior weight): the derivative ``df/dm`` by central differences.  Returns
@@ -499,11 +499,13 @@ class ChardonnayNLMPC:
             return ch.discrete_step(x0, u, replace(self.p, mc=mm), o.method)
 
         h = 1e-4 * m0
-        r = x1 - pred(m)
-        J = (pred(m + h) - pred(m - h)) / (2 * h)
         w = o.mass_prior_weight
-        m_new = m + (float(np.sum(J * r)) + w * (m0 - m)) / (float(np.sum(J * J)) + w)
-        m_new = float(np.clip(m_new, 0.5 * m0, 2.0 * m0))
+        m_new = m
+        for _ in range(3):  # f is nonlinear in m (M = md + mc divides): a few GN steps
+            r = x1 - pred(m_new)
+            J = (pred(m_new + h) - pred(m_new - h)) / (2 * h)
+            m_new = m_new + (float(np.sum(J * r)) + w * (m0 - m_new)) / (float(np.sum(J * J)) + w)
+            m_new = float(np.clip(m_new, 0.5 * m0, 2.0 * m0))
         self.mass_estimates.append(m_new)
         moved = abs(m_new - m) > 2e-3 * m0
         if m_new != m:
