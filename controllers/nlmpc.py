@@ -53,6 +53,15 @@ an LQR (the task is over).
 the thrust box (its QP is infeasible), so the first solve uses the soft
 terminal condition; 30 Gauss-Newton SQP iterations.
 
+**Cup-mass estimate.**  From step 1 on, the cup mass of the model is fitted to
+every measured transition so far (``min_m sum_k |x_{k+1} - f(x_k, u_k; m)|^2 +
+w (m - m_0)^2``, a few Gauss-Newton steps per control step); the re-solve right
+after it moves gets ``model_change_iterations`` undamped SQP iterations.
+
+**First-plan cache.**  The first solve is deterministic in (model, options,
+start): it is cached per process (``clear_plan_cache``), so runs on different
+plants (a mismatch envelope) share it.
+
 Controllers never import MuJoCo: everything here is the analytic model.
 """
 
