@@ -188,15 +188,13 @@ class Recorder:
         self._rows.append((i, np.array(z, float), np.array(u_cmd, float), np.array(u_applied, float)))
         self._path_points.append(self.drawer.points(z))
         rr, rec = self.rr, self.rec
-        plan = getattr(controller, "plan", None) if controller is not None else None
+        plan = _planned_states(controller, self.p.nx)
         if plan is not None or kicked:
             rec.set_time("step", sequence=i + 1)
             rec.set_time("sim_time", duration=(i + 1) * self.p.dt)
         if plan is not None:
-            plan = np.asarray(plan, float)
-            if plan.ndim == 2 and plan.shape[-1] == self.p.nx:
-                rec.log("world/plan", rr.LineStrips3D([self.drawer.points(plan)], colors=[[40, 200, 90]],
-                                                      radii=0.01))
+            rec.log("world/plan", rr.LineStrips3D([self.drawer.points(plan)], colors=[[40, 200, 90]],
+                                                  radii=0.01))
         if len(self._rows) >= self.flush_every:
             self.flush()
 
@@ -267,6 +265,25 @@ class Recorder:
             self.rec.flush()
             self.rec.disconnect()
         return self.path
+
+
+def _planned_states(controller, nx: int):
+    """The controller's planned horizon ``ctrl.plan`` as ``[M, nx]`` states, or None.
+
+    Anything else a controller calls ``plan`` (a result object, gains) is ignored:
+    the recording must never stop a run.
+    """
+    plan = getattr(controller, "plan", None) if controller is not None else None
+    if plan is None:
+        return None
+    plan = getattr(plan, "states", plan)
+    try:
+        arr = np.asarray(plan, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    if arr.ndim != 2 or arr.shape[1] != nx or len(arr) < 2 or not np.all(np.isfinite(arr)):
+        return None
+    return arr
 
 
 def _has_display() -> bool:

@@ -76,3 +76,22 @@ def test_plot_writes_a_png(recorded, tmp_path):
     out = tmp_path / "p.png"
     plot_trajectory(traj, out)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 20_000
+
+
+def test_planned_horizon_is_drawn_and_other_plan_attributes_are_ignored(tmp_path):
+    class Planner:
+        def __init__(self, plan):
+            self.plan = plan
+
+        def __call__(self, z, i):
+            return np.array([2.943, 2.943])
+
+    good = np.zeros((11, 6))
+    good[:, 2] = np.linspace(0, 1, 11)
+    path = tmp_path / "plan.rrd"
+    quadsim.simulate("hover", controller=Planner(good), duration=0.2, record=path)
+    assert rows_per_entity(path)["/world/plan"] == 20
+    for odd in [(3, np.zeros((5, 6)), np.zeros((4, 2))), "not a plan", np.zeros((4, 3))]:
+        path = tmp_path / "odd.rrd"
+        traj = quadsim.simulate("hover", controller=Planner(odd), duration=0.2, record=path)
+        assert traj.ok and "/world/plan" not in rows_per_entity(path)
