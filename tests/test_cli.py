@@ -53,3 +53,12 @@ def test_run_writes_every_output(tmp_path, capsys):
 def test_module_entry_point_runs():
     res = subprocess.run([sys.executable, "-m", "quadsim", "list"], capture_output=True, text=True)
     assert res.returncode == 0 and "hover" in res.stdout
+
+
+def test_demo_leaves_recordings_plots_summary_and_report(tmp_path):
+    assert main(["demo", "--out", str(tmp_path), "--only", "hover"]) == 0
+    for suffix in ("rrd", "png", "npz", "json"):
+        assert (tmp_path / f"hover.{suffix}").stat().st_size > 0
+    rows = json.loads((tmp_path / "summary.json").read_text())
+    assert rows[0]["scenario"] == "hover" and rows[0]["passed"] is True
+    assert "hover" in (tmp_path / "report.html").read_text()
