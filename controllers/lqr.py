@@ -214,7 +214,7 @@ def lqr_control(z, z_ref, u_ref, K, p: PlanarParams, *, error_limit=None,
                 allocation: str = "attitude_priority", tilt_schedule: bool = True,
                 max_tilt_gain: float = 2.0, tilt_limit: float | None = None,
                 rate_limit: float | None = None, torque_weight: float = 10.0,
-                extra=None) -> np.ndarray:
+                extra=None, inner=None) -> np.ndarray:
     """Batched LQR law with error saturation, nested attitude saturation and allocation.
 
     Args:
@@ -227,6 +227,8 @@ def lqr_control(z, z_ref, u_ref, K, p: PlanarParams, *, error_limit=None,
         rate_limit: bound [rad/s] on the angular rate the torque row asks for.
         torque_weight: weight of the torque in the ``"weighted"`` allocation.
         extra: ``[..., 2]`` additional ``du`` (integral action), added before allocation.
+        inner: ``[..., 2]`` additional ``du`` added after the nested saturations (feedback
+            on actuator states, an inner loop: not an outer-loop demand).
 
     The torque row ``tau = g.e`` of ``M K`` is rewritten, exactly, as
     ``tau = g_w (omega_e - omega_d)``, ``omega_d = -(g_th / g_w)(theta_e - theta_d)``,
@@ -262,6 +264,10 @@ def lqr_control(z, z_ref, u_ref, K, p: PlanarParams, *, error_limit=None,
         if rate_limit is not None:
             omega_d = np.clip(omega_d, -rate_limit, rate_limit)
         tau = w0[..., 1] + g_w * (e[..., TH + 1] - omega_d)
+    if inner is not None:
+        w_in = np.asarray(inner, float) @ wrench_matrix(p).T
+        T = T + w_in[..., 0]
+        tau = tau + w_in[..., 1]
     if tilt_schedule:
         th = np.asarray(z, float)[..., TH]
         th_ref = np.asarray(z_ref, float)[..., TH]
@@ -326,6 +332,9 @@ class LQRController:
         self.torque_weight = torque_weight
         self.eta = np.zeros(len(self.integral_idx))
         self.info: dict = {}
+        # Optional feedback on actuator states (set by ActuatorPredictor): du = inner_gain @ inner_state.
+        self.inner_gain = None
+        self.inner_state = None
 
     def reset(self):
         self.eta = np.zeros(len(self.integral_idx))
@@ -343,7 +352,9 @@ class LQRController:
         u = lqr_control(z, self.z_ref, self.u_ref, self.K, self.p, allocation=self.allocation,
                         extra=extra, error_limit=self.error_limit, tilt_schedule=self.tilt_schedule,
                         tilt_limit=self.tilt_limit, rate_limit=self.rate_limit,
-                        torque_weight=self.torque_weight)
+                        torque_weight=self.torque_weight,
+                        inner=None if self.inner_gain is None or self.inner_state is None
+                        else self.inner_state @ self.inner_gain.T)
         # A rotor at its bound means the linear law is not being applied.
         saturated = np.any((u <= self.p.u_min + 1e-9) | (u >= self.p.u_max - 1e-9), axis=-1)
         if self.integral_idx:
@@ -378,3 +389,245 @@ def hover_lqr(p: PlanarParams, Q, R, *, Qi=None, integral_idx=(2,), **kw) -> LQR
     Qa[NX:, NX:] = np.diag(np.broadcast_to(np.asarray(Qi, float), (len(idx),)))
     g = dlqr(Aa, Ba, Qa, R)
     return LQRController(p, g.K[:, :NX], z0, u0, Ki=g.K[:, NX:], integral_idx=idx, **kw)
+
+
+class ActuatorPredictor:
+    r"""Wrap a hover controller with a model of the actuator it cannot see.
+
+    The plant may apply a command one step late (``delay``) and through a
+    first-order motor lag of unknown time constant; the LQR design assumes
+    neither.  This wrapper keeps the command in flight and the estimated
+    rotor thrusts ``a`` (the nominal lag ``tau`` run on the commands sent),
+    and gives the wrapped law the predicted state at the time its command
+    starts acting (a one-step predictor, which for a pure input delay is the
+    optimal LQR of the delay-augmented model: ``u = K z_{k+1|k}``)::
+
+        f_k   = a_k + (u_in - a_k) (1 - tau/dt (1 - e^{-dt/tau}))     (mean thrust over the step)
+        z_{k+1|k} = F_mhat(z_k, f_k),   a_{k+1} = u_in + (a_k - u_in) e^{-dt/tau},
+
+    ``u_in`` being the command in flight (the previous one when ``delay``).
+
+    Mass (thrust gain) estimate: ``dvy/dt + g = c(theta) T / m`` gives ``1/m``
+    by exponentially forgetting least squares over steps with a small
+    prediction error (kicks excluded); the hover thrust of the wrapped law is
+    set to ``mhat g`` and its integral state is bled by the change.
+    """
+
+    def __init__(self, base: "LQRController", p: PlanarParams, *, delay: int = 1, tau: float = 0.015,
+                 estimate_mass: bool = True, forget: float = 0.98, mass_bounds=(0.5, 1.6),
+                 kick_threshold: float = 0.25):
+        self.base = base
+        self.p = p
+        self.delay = int(delay)
+        self.tau = float(tau)
+        self.estimate_mass = estimate_mass
+        self.forget = forget
+        self.mass_bounds = mass_bounds
+        self.kick_threshold = kick_threshold
+        self.reset()
+
+    def reset(self):
+        self.base.reset() if hasattr(self.base, "reset") else None
+        self.u_prev = None
+        self.a = None
+        self.z_prev = None
+        self.f_prev = None
+        self.z_pred_prev = None
+        self.num = 0.0
+        self.den = 0.0
+        self.mhat = self.p.mass
+        self.info = {}
+
+    def _mean_and_next(self, a, u_in):
+        if self.tau <= 0:
+            return u_in, u_in.copy()
+        r = self.p.dt / self.tau
+        e = np.exp(-r)
+        mean = u_in + (a - u_in) * (1.0 - e) / r
+        return mean, u_in + (a - u_in) * e
+
+    def __call__(self, z, i):
+        from quadsim.planar import discrete_step
+        z = np.asarray(z, float)
+        p = self.p
+        u_hover = hover_control(p)
+        if self.a is None:
+            self.a = u_hover.copy()
+            self.u_prev = u_hover.copy()
+        # Mass estimate from the last step (the thrust that acted: f_prev).
+        kick = False
+        if self.z_prev is not None and self.z_pred_prev is not None:
+            err = z - self.z_pred_prev
+            kick = max(abs(err[1]), abs(err[3]), abs(err[5]) / 2.0) > self.kick_threshold
+            if self.estimate_mass and not kick:
+                T = float(self.f_prev.sum())
+                acc = (z[3] - self.z_prev[3]) / p.dt + p.gravity
+                c = np.cos(self.z_prev[TH])
+                self.num = self.forget * self.num + T * c * acc
+                self.den = self.forget * self.den + (T * c) ** 2
+                if self.den > 1e-9 and self.num > 1e-9:
+                    m = self.den / self.num
+                    lo, hi = self.mass_bounds
+                    self.mhat = float(np.clip(m, lo * p.mass, hi * p.mass))
+        pm = p.replace(mass=self.mhat)
+        u_in = self.u_prev if self.delay else None
+        if self.delay:
+            f, a_next = self._mean_and_next(self.a, u_in)
+            z_in = discrete_step(z, f, pm)
+        else:
+            f, a_next, z_in = None, self.a, z
+        if self.estimate_mass:
+            self.base.u_ref = hover_control(pm)
+        if getattr(self.base, "inner_gain", None) is not None:
+            self.base.inner_state = (a_next if self.delay else self.a) - self.base.u_ref
+        u = np.asarray(self.base(z_in, i), float)
+        if not self.delay:
+            f, a_next = self._mean_and_next(self.a, u)
+            z_pred = discrete_step(z, f, pm)
+        else:
+            z_pred = z_in
+        self.z_prev, self.f_prev, self.z_pred_prev = z.copy(), f, z_pred
+        self.a = a_next
+        self.u_prev = u.copy()
+        self.info = dict(getattr(self.base, "info", {}))
+        self.info["mass_estimate"] = self.mhat
+        self.info["kick_detected"] = float(kick)
+        return u
+
+
+def lag_augmented_gain(p: PlanarParams, Q, R, *, Qi=None, tau: float = 0.015, rotor_weight: float = 0.0):
+    r"""Hover LQR(I) gain of the model with a first-order rotor lag ``tau`` [s].
+
+    State ``[dz (6), eta (height integral), da (2 rotor thrusts)]``, Euler model
+    with the mean thrust over the step::
+
+        dz+  = A dz + B (c da + (1 - c) du),  c = (1 - e^{-dt/tau}) tau/dt,
+        eta+ = eta + dt dy,                   da+ = e^{-dt/tau} da + (1 - e^{-dt/tau}) du.
+
+    Returns ``(Kz [2, 6], Ki [2, 1], Ka [2, 2])``, ``du = Kz dz + Ki eta + Ka da``.
+    """
+    z0, u0 = np.zeros(NX), hover_control(p)
+    A, B = jacobians(z0, u0, p)
+    Aa, Ba = integral_augmented(A, B, (2,), p.dt) if Qi is not None else (A, B)
+    n = Aa.shape[0]
+    e = np.exp(-p.dt / tau)
+    c = (1.0 - e) * tau / p.dt
+    Ax = np.zeros((n + 2, n + 2))
+    Ax[:n, :n] = Aa
+    Ax[:NX, n:] = c * B
+    Ax[n:, n:] = e * np.eye(2)
+    Bx = np.zeros((n + 2, 2))
+    Bx[:NX] = (1.0 - c) * B
+    Bx[n:] = (1.0 - e) * np.eye(2)
+    Qx = np.zeros((n + 2, n + 2))
+    Qx[:NX, :NX] = np.asarray(Q, float)
+    if Qi is not None:
+        Qx[NX, NX] = float(Qi)
+    Qx[n:, n:] = rotor_weight * np.eye(2)
+    g = dlqr(Ax, Bx, Qx, np.asarray(R, float))
+    return g.K[:, :NX], (g.K[:, NX:n] if Qi is not None else None), g.K[:, n:]
+
+
+class ActuatorIdentifyingHover:
+    r"""Hover regulator that identifies the actuator (delay, lag) online and switches design.
+
+    Hypotheses ``h = (delay_h, tau_h)`` each carry a controller (an
+    :class:`LQRController` designed for that actuator) and a model of the
+    rotor thrusts that act, ``f_h`` (the commands sent, delayed by
+    ``delay_h`` steps and run through a first-order lag ``tau_h``; exact mean
+    over the step).  The rate row of the model is mass-free,
+    ``omega_{k+1} = omega_k + dt r (f_1 - f_2) / I``, so its one-step
+    prediction error scores each hypothesis::
+
+        S_h <- lambda S_h + (omega_{k+1} - omega_k - dt r (f_h1 - f_h2)/I)^2
+
+    (steps where every hypothesis misses by more than ``kick_threshold`` are
+    kicks and skipped).  The active hypothesis starts at the first one and
+    switches to ``argmin S_h`` when that is below ``switch_ratio`` times the
+    active one's score.  With a delay the active law gets the predicted state
+    ``F_mhat(z_k, f_h(k))`` (one-step predictor); with a lag design it also
+    gets the predicted rotor thrusts as its lag states.  ``mhat`` from the
+    vertical acceleration as in :class:`ActuatorPredictor` sets the hover
+    thrust.
+    """
+
+    def __init__(self, p: PlanarParams, hypotheses, *, forget: float = 0.97, switch_ratio: float = 0.5,
+                 kick_threshold: float = 0.2, estimate_mass: bool = True, mass_forget: float = 0.98,
+                 mass_bounds=(0.5, 1.6)):
+        self.p = p
+        self.hyp = [(int(d), float(t), c) for d, t, c in hypotheses]
+        self.forget, self.switch_ratio, self.kick_threshold = forget, switch_ratio, kick_threshold
+        self.estimate_mass, self.mass_forget, self.mass_bounds = estimate_mass, mass_forget, mass_bounds
+        self.reset()
+
+    def reset(self):
+        for _, _, c in self.hyp:
+            c.reset()
+        uh = hover_control(self.p)
+        n = len(self.hyp)
+        self.a = [uh.copy() for _ in range(n)]          # filter state (thrust acting) at step start
+        self.f = [uh.copy() for _ in range(n)]          # mean thrust of the last step
+        self.sent = [uh.copy(), uh.copy()]              # u_{k-1}, u_{k-2}
+        self.S = np.zeros(n)
+        self.active = 0
+        self.z_prev = None
+        self.num = self.den = 0.0
+        self.mhat = self.p.mass
+        self.info = {}
+
+    @staticmethod
+    def _mean_next(a, u_in, tau, dt):
+        if tau <= 0:
+            return u_in.copy(), u_in.copy()
+        r = dt / tau
+        e = np.exp(-r)
+        return u_in + (a - u_in) * (1.0 - e) / r, u_in + (a - u_in) * e
+
+    def __call__(self, z, i):
+        from quadsim.planar import discrete_step
+        z = np.asarray(z, float)
+        p = self.p
+        kick = False
+        if self.z_prev is not None:
+            k_rate = p.dt * p.arm / p.inertia
+            err = np.array([z[5] - self.z_prev[5] - k_rate * (f[0] - f[1]) for f in self.f])
+            kick = bool(np.min(np.abs(err)) > self.kick_threshold)
+            if not kick:
+                self.S = self.forget * self.S + err ** 2
+                best = int(np.argmin(self.S))
+                if self.S[best] < self.switch_ratio * self.S[self.active]:
+                    old = self.hyp[self.active][2]
+                    new = self.hyp[best][2]
+                    new.eta = np.array(old.eta, float, copy=True)
+                    self.active = best
+                if self.estimate_mass:
+                    T = float(self.f[self.active].sum())
+                    c = np.cos(self.z_prev[TH])
+                    acc = (z[3] - self.z_prev[3]) / p.dt + p.gravity
+                    self.num = self.mass_forget * self.num + T * c * acc
+                    self.den = self.mass_forget * self.den + (T * c) ** 2
+                    if self.den > 1e-9 and self.num > 1e-9:
+                        lo, hi = self.mass_bounds
+                        self.mhat = float(np.clip(self.den / self.num, lo * p.mass, hi * p.mass))
+        pm = p.replace(mass=self.mhat)
+        d, tau, ctrl = self.hyp[self.active]
+        ctrl.u_ref = hover_control(pm)
+        if d:
+            f_now, a_next = self._mean_next(self.a[self.active], self.sent[d - 1], tau, p.dt)
+            z_in = discrete_step(z, f_now, pm)
+            a_in = a_next
+        else:
+            z_in, a_in = z, self.a[self.active]
+        if getattr(ctrl, "inner_gain", None) is not None:
+            ctrl.inner_state = a_in - ctrl.u_ref
+        u = np.asarray(ctrl(z_in, i), float)
+        # Propagate every hypothesis' actuator model with the command actually sent.
+        hist = [u, self.sent[0], self.sent[1]]
+        for h, (dh, th, _) in enumerate(self.hyp):
+            self.f[h], self.a[h] = self._mean_next(self.a[h], hist[dh], th, p.dt)
+        self.sent = [u.copy(), self.sent[0]]
+        self.z_prev = z.copy()
+        self.info = dict(getattr(ctrl, "info", {}))
+        self.info.update(mass_estimate=self.mhat, actuator_hypothesis=float(self.active),
+                         kick_detected=float(kick))
+        return u

@@ -19,11 +19,7 @@ SEED = 11
 # Declared corners whose targets are not met yet: strict xfails, so they stay
 # visible in every run and turn into a failure the day they pass (then delete
 # the entry).  Each names the issue that carries the evidence.
-KNOWN_UNMET = {
-    ("lqr_hover", (("delay", 1), ("mass", 0.7), ("motor_lag", 0.03))):
-        "issue 3 open: the light plant with 30 ms motor lag and one step of delay is not held "
-        "within 0.40 m after the worst kick (1.21 m at seed 11; docs/lqr.md)",
-}
+KNOWN_UNMET: dict = {}
 
 
 def _cases():

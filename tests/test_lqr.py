@@ -91,6 +91,7 @@ def test_attitude_priority_keeps_a_feasible_torque_exactly():
 def test_law_equals_the_linear_lqr_near_hover():
     """Small errors: no saturation is active, u = u* + K e exactly."""
     ctrl = quadsim.scenario("lqr_hover").controller()
+    ctrl = ctrl.hyp[0][2] if hasattr(ctrl, "hyp") else ctrl   # the no-delay, no-lag design
     rng = np.random.default_rng(1)
     for _ in range(20):
         e = rng.normal(size=6) * np.array([0.01, 0.02, 0.01, 0.02, 0.005, 0.01])
@@ -188,3 +189,31 @@ def test_hover_light_plant_worst_seed_of_the_sweep():
 
     traj = quadsim.simulate("lqr_hover", plant="mujoco", disturbance=True, mismatch={"mass": 0.8}, seed=60)
     assert worst_distance_after_kicks(traj, 0.9) <= 0.40
+
+
+def test_lag_model_mean_thrust_matches_a_fine_integration_of_the_filter():
+    """The exact mean thrust over a step and the end state of the first-order lag (vs. 10^4 Euler substeps)."""
+    from controllers.lqr import ActuatorIdentifyingHover
+
+    a0, u_in, tau, dt = np.array([1.0, 4.0]), np.array([7.0, 0.5]), 0.03, 0.01
+    mean, end = ActuatorIdentifyingHover._mean_next(a0, u_in, tau, dt)
+    n = 10_000
+    a, acc = a0.copy(), np.zeros(2)
+    for _ in range(n):
+        acc += a / n
+        a = a + (dt / n) * (u_in - a) / tau
+    np.testing.assert_allclose(end, a, rtol=1e-3)
+    np.testing.assert_allclose(mean, acc, rtol=1e-3)
+
+
+@pytest.mark.parametrize("corner, expected", [({}, (0, 0.0)), ({"delay": 1}, (1, 0.0)),
+                                              ({"mass": 0.7, "motor_lag": 0.03, "delay": 1}, (1, 0.03))])
+def test_hover_identifies_the_actuator_on_mujoco(corner, expected):
+    """With the kicks, the rate prediction error picks the plant's delay and lag (most of the run)."""
+    sc = quadsim.scenario("lqr_hover")
+    ctrl = sc.controller()
+    traj = quadsim.simulate(sc, ctrl, plant="mujoco", disturbance=True, mismatch=corner, seed=11)
+    h = traj.solver["actuator_hypothesis"].astype(int)
+    names = [(d, t) for d, t, _ in ctrl.hyp]
+    share = np.mean(h == names.index(expected))
+    assert share > 0.9, (corner, np.bincount(h, minlength=len(names)))

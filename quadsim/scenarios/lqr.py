@@ -26,7 +26,7 @@ from ..params import get_params
 from ..references import circle, flat_reference, naive_reference
 from .base import Criterion, Scenario
 
-__all__ = ["build", "HOVER_DESIGN", "CIRCLE_DESIGN", "CIRCLE_REPLAN", "hover_controller", "circle_plan",
+__all__ = ["build", "HOVER_DESIGN", "CIRCLE_DESIGN", "CIRCLE_REPLAN", "HOVER_ACTUATOR", "hover_controller", "circle_plan",
            "recovery_times", "worst_distance_after_kicks"]
 
 STEPS = 1000
@@ -42,6 +42,15 @@ HOVER_DESIGN = dict(
     torque_weight=3.95,                         # allocation: torque vs collective thrust
     position_limit=2.0,                         # [m] error saturation on x and y
 )
+
+# lqr_hover, actuator-aware variant (docs/lqr.md, "Actuator-aware hover"): the
+# LQR(I) designed on the model with a rotor lag ``tau`` (two lag states), a
+# one-step predictor for a command delay, an online mass estimate; overrides
+# of HOVER_DESIGN in ``design``.
+HOVER_PREDICTOR = dict(delay=1, tau=0.03, design=dict(tilt_limit=0.4))
+HOVER_ACTUATOR = dict(hypotheses=[dict(delay=0, tau=0.0), dict(delay=1, tau=0.0),
+                                  dict(delay=0, tau=0.03, design=dict(tilt_limit=0.4)),
+                                  dict(delay=1, tau=0.03, design=dict(tilt_limit=0.4))])
 
 # tvlqr_circle design: tracker weights and the integral weight.
 CIRCLE_DESIGN = dict(
@@ -60,10 +69,37 @@ CIRCLE_REPLAN = dict(
 )
 
 
-def hover_controller(p, design=None):
-    """The ``lqr_hover`` controller for parameters ``p`` (``design`` overrides :data:`HOVER_DESIGN`)."""
-    from controllers.lqr import hover_lqr
+def hover_controller(p, design=None, actuator=None):
+    """The ``lqr_hover`` controller for parameters ``p`` (``design`` overrides :data:`HOVER_DESIGN`).
 
+    ``actuator``: None (the plain LQR(I)) or a :data:`HOVER_ACTUATOR`-like dict:
+    the gain designed with a rotor lag ``tau`` and wrapped in
+    :class:`controllers.lqr.ActuatorPredictor` (delay predictor, mass estimate).
+    """
+    from controllers.lqr import ActuatorPredictor, hover_lqr, lag_augmented_gain
+
+    if actuator and "hypotheses" in actuator:
+        from controllers.lqr import ActuatorIdentifyingHover
+        hyps = []
+        for h in actuator["hypotheses"]:
+            h = dict(h)
+            dh = dict(HOVER_DESIGN, **(design or {}), **h.get("design", {}))
+            c = hover_controller(p, dh)
+            if h.get("tau", 0.0) > 0:
+                c.K, c.Ki, c.inner_gain = lag_augmented_gain(
+                    p, np.diag(dh["Q"]), dh["R"] * np.eye(2), Qi=dh["Qi"], tau=h["tau"])
+            hyps.append((h.get("delay", 0), h.get("tau", 0.0), c))
+        kw = {k: v for k, v in actuator.items() if k != "hypotheses"}
+        return ActuatorIdentifyingHover(p, hyps, **kw)
+    if actuator:
+        a = dict(actuator)
+        d = dict(HOVER_DESIGN, **(design or {}), **a.get("design", {}))
+        base = hover_controller(p, d)
+        if a.get("tau", 0.0) > 0:
+            base.K, base.Ki, base.inner_gain = lag_augmented_gain(
+                p, np.diag(d["Q"]), d["R"] * np.eye(2), Qi=d["Qi"], tau=a["tau"])
+        return ActuatorPredictor(base, p, delay=a.get("delay", 1), tau=a.get("tau", 0.0),
+                                 estimate_mass=a.get("estimate_mass", True))
     d = dict(HOVER_DESIGN, **(design or {}))
     lim = d["position_limit"]
     return hover_lqr(p, np.diag(d["Q"]), d["R"] * np.eye(2), Qi=d["Qi"], integral_idx=(2,),
@@ -159,7 +195,7 @@ def build(name: str) -> Scenario:
     if name == "lqr_hover":
         return Scenario(
             name=name, params=p, x0=np.zeros(6), steps=STEPS,
-            controller_factory=lambda sc: hover_controller(sc.params),
+            controller_factory=lambda sc: hover_controller(sc.params, actuator=sc.extras.get("actuator")),
             reference=np.zeros((STEPS + 1, 6)),
             description=("LQR(I) hover at the origin with error saturation, nested attitude "
                          "saturations, tilt gain schedule and weighted thrust allocation; "
@@ -175,7 +211,7 @@ def build(name: str) -> Scenario:
                       {"mass": 0.7, "motor_lag": 0.03, "delay": 1},
                       {"mass": 1.3, "motor_lag": 0.03, "delay": 1}],
             envelope_disturbance=True,
-            extras={"design": dict(HOVER_DESIGN)},
+            extras={"design": dict(HOVER_DESIGN), "actuator": dict(HOVER_ACTUATOR)},
         )
     if name in ("tvlqr_circle", "tvlqr_circle_pi4"):
         theta = None if name == "tvlqr_circle" else np.pi / 4
