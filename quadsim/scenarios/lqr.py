@@ -50,7 +50,7 @@ HOVER_DESIGN = dict(
 HOVER_PREDICTOR = dict(delay=1, tau=0.03, design=dict(tilt_limit=0.4))
 HOVER_ACTUATOR = dict(hypotheses=[dict(delay=0, tau=0.0), dict(delay=1, tau=0.0),
                                   dict(delay=0, tau=0.03, design=dict(tilt_limit=0.4)),
-                                  dict(delay=1, tau=0.03, design=dict(tilt_limit=0.4))])
+                                  dict(delay=1, tau=0.03, design=dict(tilt_limit=0.4, R=0.07, torque_weight=2.5))])
 
 # tvlqr_circle design: tracker weights and the integral weight.
 CIRCLE_DESIGN = dict(
