@@ -7,6 +7,7 @@ explicit :class:`quadsim.mismatch.Mismatch`.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import asdict, dataclass, fields
 
@@ -72,12 +73,12 @@ class PlanarParams:
         return asdict(self)
 
     def replace(self, **changes) -> "PlanarParams":
-        d = self.as_dict()
+        """A copy with ``changes`` applied (validated again)."""
         unknown = set(changes) - {f.name for f in fields(self)}
         if unknown:
             raise ValueError(f"unknown parameter(s) {sorted(unknown)} for {type(self).__name__}")
-        d.update(changes)
-        return type(self)(**d)
+        # dataclasses.replace, not asdict: controllers call this per step (no deep copies)
+        return dataclasses.replace(self, **changes)
 
 
 @dataclass(frozen=True)

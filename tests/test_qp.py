@@ -33,6 +33,30 @@ def test_condense_matches_rollout():
             dz = A[k] @ dz + B[k] @ du[k] + c[k]
 
 
+def test_compiled_condensing_equals_the_numpy_path(monkeypatch):
+    """The optional numba kernels (``fast`` extra) do the numpy path's arithmetic."""
+    import controllers.qp as qp
+
+    if qp._kernels is None:
+        pytest.skip("numba not installed")
+    A, B, c, e0 = _random_lq(N=30, nx=6, nu=2)
+    N, nx, nu = B.shape
+    Qd = RNG.uniform(0.1, 2.0, size=(N + 1, nx))
+    gz = RNG.normal(size=(N + 1, nx))
+    Rd = RNG.uniform(0.1, 1.0, size=(N, nu))
+    gu = RNG.normal(size=(N, nu))
+    Gam_c, w_c = condense(A, B, c, e0)
+    H_c, g_c = condensed_cost(Gam_c, w_c, Qd, gz, Rd, gu, A=A, B=B)
+    monkeypatch.setattr(qp, "_kernels", None)
+    Gam_n, w_n = condense(A, B, c, e0)
+    H_n, g_n = condensed_cost(Gam_n, w_n, Qd, gz, Rd, gu, A=A, B=B)
+    # the same sums in the same order up to the compiler's fused operations
+    np.testing.assert_allclose(Gam_c, Gam_n, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(w_c, w_n, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(H_c, H_n, rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(g_c, g_n, rtol=1e-11, atol=1e-12)
+
+
 @pytest.mark.parametrize("full", [False, True])
 def test_fast_condensed_hessian_equals_the_plain_product(full):
     A, B, c, e0 = _random_lq()
