@@ -177,6 +177,8 @@ class NLMPCOptions:
     mass_prior_weight: float = 1e-6
     model_change_iterations: int = 6
     model_change_proximal: float = 0.0
+    first_coarse: int = 1
+    first_coarse_iterations: int = 30
 
 
 class _RobustDenseQP(DenseQP):
@@ -461,11 +463,35 @@ class ChardonnayNLMPC:
                                               self.first_solve, self.first_iterations_done))
         return self.plan
 
+    def _coarse_guess(self, x0):
+        """Coarse-to-fine warm start: the same OCP solved from ``x0`` with ``first_coarse``
+        times fewer steps of ``first_coarse`` times the period, its thrusts held over
+        the fine steps and its states interpolated linearly."""
+        o = self.options
+        f = o.first_coarse
+        coarse = ChardonnayNLMPC(self.p.replace(dt=self.p.dt * f), steps=self.steps // f,
+                                 target=self.target,
+                                 options=replace(o, first_coarse=1, cache_first_plan=False,
+                                                 first_iterations=o.first_coarse_iterations,
+                                                 estimate_cup_mass=False))
+        coarse._plan_from(x0)
+        xc, uc, sc = coarse._x_ref, coarse._u_ref, coarse._sigma
+        ur = np.repeat(uc, f, axis=0)
+        tc = np.arange(len(xc)) * f
+        tf = np.arange(self.steps + 1)
+        xr = np.stack([np.interp(tf, tc, xc[:, j]) for j in range(ch.NX)], axis=1)
+        xr[0] = x0
+        sigma = np.repeat(sc / f, f)
+        return xr, ur, sigma
+
     def _plan_from(self, x0):
         o = self.options
-        xr, ur = hover_initial_guess(self.p, self.steps, self.target)
-        xr = ch.rollout(x0, ur, self.p, o.method)
-        sigma = np.zeros(self.steps)
+        if o.first_coarse > 1 and self.steps % o.first_coarse == 0:
+            xr, ur, sigma = self._coarse_guess(x0)
+        else:
+            xr, ur = hover_initial_guess(self.p, self.steps, self.target)
+            xr = ch.rollout(x0, ur, self.p, o.method)
+            sigma = np.zeros(self.steps)
         self._past_tilt = abs(float(ch.cup_tilt(x0)))
         per = max(1, o.first_iterations // o.first_relinearize)
         self.first_solve = []

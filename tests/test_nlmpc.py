@@ -105,3 +105,18 @@ def test_chardonnay_targets_on_mujoco(chardonnay_run):
     assert sc.evaluate(traj)["passed"]
     # leaking variant: at most 2 s x 1.5 %/s less
     assert spill.kept_percent(traj) - 3.0 - 1e-9 <= spill.kept_percent(traj, leak=True) <= spill.kept_percent(traj)
+
+
+def test_coarse_to_fine_warm_start_holds_the_coarse_solve():
+    """The coarse guess: a real solve on 50 steps of 0.04 s, thrusts held over two
+    fine steps, states interpolated linearly between the coarse nodes."""
+    p = get_params("chardonnay2021")
+    o = NLMPCOptions(first_coarse=2, first_coarse_iterations=3, cache_first_plan=False)
+    ctrl = ChardonnayNLMPC(p, steps=100, target=TARGET, options=o)
+    x0 = np.zeros(ch.NX)
+    xr, ur, sigma = ctrl._coarse_guess(x0)
+    assert xr.shape == (101, ch.NX) and ur.shape == (100, ch.NU) and sigma.shape == (100,)
+    np.testing.assert_array_equal(ur[0::2], ur[1::2])
+    assert np.all(sigma >= 0.0) and np.all(ur >= p.u_min) and np.all(ur <= p.u_max)
+    np.testing.assert_allclose(xr[1::2], 0.5 * (xr[0:-1:2] + xr[2::2]), atol=1e-12)
+    assert not np.allclose(ur, ch.hover_control(p))  # it moved away from hover

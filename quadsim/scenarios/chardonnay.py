@@ -119,7 +119,12 @@ def build(name: str) -> Scenario:
     p = get_params("chardonnay2021")
     # seated: ProxSuite tolerance 1e-4 in the first solve (measured: 50 s instead of 123 s
     # under load, 82.11 % instead of 82.16 % kept, docs/chardonnay.md)
-    options = {"min_compression": SEATED_CONTROLLER_MARGIN, "qp_eps_abs": 1e-4} if seated else {}
+    # seated: a coarse-to-fine first solve (15 SQP iterations on 50 steps of 0.04 s, held
+    # and interpolated as the warm start of 9 iterations on the full problem, QP tolerance
+    # 1e-6): measured 10.8 s instead of 27 s (load ~2.5), 82.14 % kept (82.08 % in the
+    # headwind); 6 fine iterations (5 s) kept 81.95 % in the headwind (docs/chardonnay.md)
+    options = ({"min_compression": SEATED_CONTROLLER_MARGIN, "qp_eps_abs": 1e-6, "first_coarse": 2,
+                "first_coarse_iterations": 15, "first_iterations": 9} if seated else {})
     desc = ("Flying Chardonnay: rest-to-rest shift of 4 m north in 2 s (100 steps at 50 Hz), "
             "thrust in [0, 80] N, shrinking-horizon NLMPC minimising the largest cup tilt "
             "(course spill rule)")
