@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .integrators import make_step
+from .integrators import make_step, step_jacobians
 from .params import ChardonnayParams
 
 __all__ = [
@@ -275,36 +275,11 @@ def jacobians(x, u, p: ChardonnayParams, method: str = "euler", wind=(0.0, 0.0))
     """``A = dF/dx: [..., 8, 8]``, ``B = dF/du: [..., 8, 2]`` of :func:`discrete_step`.
 
     Euler: ``A = I + dt fx``, ``B = dt fu``.  RK4: the chain rule through the
-    four stages (exact derivative of the RK4 map).
+    four stages (exact derivative of the RK4 map), :func:`quadsim.integrators.step_jacobians`.
     """
-    dt = p.dt
-    x = np.asarray(x, dtype=float)
-    u = np.asarray(u, dtype=float)
-    eye = np.eye(NX)
-    if method == "euler":
-        fx, fu = continuous_jacobians(x, u, p, wind)
-        return eye + dt * fx, dt * fu
-    if method != "rk4":
-        raise ValueError(f"unknown integrator {method!r}; valid: ['euler', 'rk4']")
-    k1 = dynamics(x, u, p, wind)
-    x2 = x + 0.5 * dt * k1
-    k2 = dynamics(x2, u, p, wind)
-    x3 = x + 0.5 * dt * k2
-    k3 = dynamics(x3, u, p, wind)
-    x4 = x + dt * k3
-    a1, b1 = continuous_jacobians(x, u, p, wind)
-    a2, b2 = continuous_jacobians(x2, u, p, wind)
-    a3, b3 = continuous_jacobians(x3, u, p, wind)
-    a4, b4 = continuous_jacobians(x4, u, p, wind)
-    dk2x = a2 @ (eye + 0.5 * dt * a1)
-    dk2u = a2 @ (0.5 * dt * b1) + b2
-    dk3x = a3 @ (eye + 0.5 * dt * dk2x)
-    dk3u = a3 @ (0.5 * dt * dk2u) + b3
-    dk4x = a4 @ (eye + dt * dk3x)
-    dk4u = a4 @ (dt * dk3u) + b4
-    A = eye + dt / 6.0 * (a1 + 2 * dk2x + 2 * dk3x + dk4x)
-    B = dt / 6.0 * (b1 + 2 * dk2u + 2 * dk3u + dk4u)
-    return A, B
+    return step_jacobians(lambda x_, u_, p_: dynamics(x_, u_, p_, wind),
+                          lambda x_, u_, p_: continuous_jacobians(x_, u_, p_, wind),
+                          p.dt, x, u, p, method)
 
 
 def hover_thrust(p: ChardonnayParams) -> float:

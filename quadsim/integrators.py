@@ -14,7 +14,7 @@ import numpy as np
 
 Dynamics = Callable[[np.ndarray, np.ndarray, object], np.ndarray]
 
-__all__ = ["euler", "rk4", "INTEGRATORS", "make_step"]
+__all__ = ["euler", "rk4", "INTEGRATORS", "make_step", "step_jacobians"]
 
 
 def euler(f: Dynamics, dt: float):
@@ -40,6 +40,43 @@ def rk4(f: Dynamics, dt: float):
 
 
 INTEGRATORS = {"euler": euler, "rk4": rk4}
+
+
+def step_jacobians(f: Dynamics, jac, dt: float, x, u, p, method: str = "euler"):
+    """Jacobians ``A = dF/dx``, ``B = dF/du`` of the discrete step of ``f``.
+
+    ``jac(x, u, p) -> (df/dx [..., n, n], df/du [..., n, m])`` is the continuous
+    Jacobian.  Euler is exact (``A = I + dt f_x``, ``B = dt f_u``); RK4 is
+    differentiated through its four stages by the chain rule (each stage's
+    state depends on ``x`` and ``u`` through the stages before it).
+    """
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    eye = np.eye(x.shape[-1])
+    if method == "euler":
+        fx, fu = jac(x, u, p)
+        return eye + dt * fx, dt * fu
+    if method != "rk4":
+        raise ValueError(f"unknown integrator {method!r}; valid: {sorted(INTEGRATORS)}")
+    k1 = f(x, u, p)
+    x2 = x + 0.5 * dt * k1
+    k2 = f(x2, u, p)
+    x3 = x + 0.5 * dt * k2
+    k3 = f(x3, u, p)
+    x4 = x + dt * k3
+    a1, b1 = jac(x, u, p)
+    a2, b2 = jac(x2, u, p)
+    a3, b3 = jac(x3, u, p)
+    a4, b4 = jac(x4, u, p)
+    dk2x = a2 @ (eye + 0.5 * dt * a1)
+    dk2u = a2 @ (0.5 * dt * b1) + b2
+    dk3x = a3 @ (eye + 0.5 * dt * dk2x)
+    dk3u = a3 @ (0.5 * dt * dk2u) + b3
+    dk4x = a4 @ (eye + dt * dk3x)
+    dk4u = a4 @ (dt * dk3u) + b4
+    A = eye + dt / 6.0 * (a1 + 2 * dk2x + 2 * dk3x + dk4x)
+    B = dt / 6.0 * (b1 + 2 * dk2u + 2 * dk3u + dk4u)
+    return A, B
 
 
 def make_step(f: Dynamics, dt: float, method: str = "euler"):

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .integrators import make_step
+from .integrators import make_step, step_jacobians
 from .params import PlanarParams
 
 __all__ = [
@@ -88,36 +88,7 @@ def jacobians(z, u, p: PlanarParams, method: str = "euler"):
     Euler is exact (``A = I + dt fz``, ``B = dt fu``); RK4 is differentiated
     through its four stages by the chain rule.
     """
-    dt = p.dt
-    z = np.asarray(z, dtype=float)
-    u = np.asarray(u, dtype=float)
-    eye = np.eye(NX)
-    if method == "euler":
-        fz, fu = continuous_jacobians(z, u, p)
-        return eye + dt * fz, dt * fu
-    if method != "rk4":
-        raise ValueError(f"unknown integrator {method!r}; valid: ['euler', 'rk4']")
-    # Stage k_i = f(z_i, u), z_i depends on z and u through earlier stages.
-    k1 = dynamics(z, u, p)
-    z2 = z + 0.5 * dt * k1
-    k2 = dynamics(z2, u, p)
-    z3 = z + 0.5 * dt * k2
-    k3 = dynamics(z3, u, p)
-    z4 = z + dt * k3
-    a1, b1 = continuous_jacobians(z, u, p)
-    a2, b2 = continuous_jacobians(z2, u, p)
-    a3, b3 = continuous_jacobians(z3, u, p)
-    a4, b4 = continuous_jacobians(z4, u, p)
-    dk1z, dk1u = a1, b1
-    dk2z = a2 @ (eye + 0.5 * dt * dk1z)
-    dk2u = a2 @ (0.5 * dt * dk1u) + b2
-    dk3z = a3 @ (eye + 0.5 * dt * dk2z)
-    dk3u = a3 @ (0.5 * dt * dk2u) + b3
-    dk4z = a4 @ (eye + dt * dk3z)
-    dk4u = a4 @ (dt * dk3u) + b4
-    A = eye + dt / 6.0 * (dk1z + 2 * dk2z + 2 * dk3z + dk4z)
-    B = dt / 6.0 * (dk1u + 2 * dk2u + 2 * dk3u + dk4u)
-    return A, B
+    return step_jacobians(dynamics, continuous_jacobians, p.dt, z, u, p, method)
 
 
 def hover_thrust(p: PlanarParams) -> float:
