@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 
 from .mismatch import Mismatch
-from .plant import PlanarMujoco, load_spec, register_mujoco_system
+from .plant import PlanarMujoco, configure_thrusters, load_spec, register_mujoco_system
 
 __all__ = ["ChardonnayMujoco", "CUP_ACCELEROMETER"]
 
@@ -69,13 +69,7 @@ class ChardonnayMujoco:
             g = spec.geom(name)
             g.pos = [side * half, 0.0, l + height / 2.0]
             g.size = [0.01, 0.12, height / 2.0]
-        for name in ("T1", "T2"):
-            act = spec.actuator(name)
-            act.ctrlrange = [p.u_min, p.u_max]
-            act.gear = [0, 0, mm.thrust_gain, 0, 0, 0]
-            if mm.motor_lag > 0:
-                act.dyntype = mujoco.mjtDyn.mjDYN_FILTEREXACT
-                act.dynprm[0] = mm.motor_lag
+        configure_thrusters(spec, ("T1", "T2"), p, mm)
         spec.key("hover").ctrl = [(md + mc) * p.g / 2.0] * 2
         self.wind_force = p.CD * np.array([mm.wind_n, mm.wind_d])
         return spec

@@ -51,6 +51,22 @@ def load_spec(filename: str) -> "mujoco.MjSpec":
         raise ModelFileError(f"cannot load model {path}: {exc}") from exc
 
 
+def configure_thrusters(spec, names, p, mm: Mismatch) -> None:
+    """Thrust range from the parameters; thrust gain and motor lag from the mismatch.
+
+    The lag is MuJoCo's first-order ``filter`` dynamics (``act' = (ctrl - act) / tau``),
+    integrated by RK4 with the rest of the state; ``filterexact`` is not used
+    because under RK4 it behaves as a lag of ``tau + h/2``.
+    """
+    for name in names:
+        act = spec.actuator(name)
+        act.ctrlrange = [p.u_min, p.u_max]
+        act.gear = [0, 0, mm.thrust_gain, 0, 0, 0]
+        if mm.motor_lag > 0:
+            act.dyntype = mujoco.mjtDyn.mjDYN_FILTER
+            act.dynprm[0] = mm.motor_lag
+
+
 class PlanarMujoco:
     """Maps the planar quadrotor's state onto ``models/planar_quadrotor.xml``."""
 
@@ -72,13 +88,7 @@ class PlanarMujoco:
         for name in ("rotor1", "rotor2"):
             g = spec.geom(name)
             g.pos = [np.sign(g.pos[0]) * arm, 0.0, g.pos[2]]
-        for name in ("u1", "u2"):
-            act = spec.actuator(name)
-            act.ctrlrange = [p.u_min, p.u_max]
-            act.gear = [0, 0, mm.thrust_gain, 0, 0, 0]
-            if mm.motor_lag > 0:
-                act.dyntype = mujoco.mjtDyn.mjDYN_FILTER
-                act.dynprm[0] = mm.motor_lag
+        configure_thrusters(spec, ("u1", "u2"), p, mm)
         hover = spec.key("hover")
         hover.ctrl = [p.mass * p.gravity / 2.0] * 2
         return spec

@@ -98,7 +98,7 @@ def test_open_loop_flight_tracks_the_model():
 def test_thrust_gain_and_motor_lag_reach_the_actuators():
     pl = MujocoPlant(P, Mismatch(thrust_gain=0.9, motor_lag=0.03))
     np.testing.assert_allclose(pl.model.actuator_gear[:, 2], 0.9)
-    assert pl.model.actuator_dyntype[0] == mujoco.mjtDyn.mjDYN_FILTEREXACT
+    assert pl.model.actuator_dyntype[0] == mujoco.mjtDyn.mjDYN_FILTER
     pl = MujocoPlant(P, Mismatch(thrust_gain=0.9))
     pl.reset(np.zeros(8))
     x = pl.step([12.0, 12.0])
