@@ -32,3 +32,17 @@ def double_integrator(N: int, dt: float = 0.1):
         return np.broadcast_to(A, (len(k), 2, 2)), np.broadcast_to(B, (len(k), 2, 1))
 
     return A, B, f, jac
+
+
+def central_difference_jacobian(fun, x, eps: float = 1e-6) -> np.ndarray:
+    """``d fun / dx`` by central differences, the last axis of ``x`` differentiated.
+
+    Truncation error O(eps^2) and round-off O(1e-16 / eps): about 1e-9 for O(1)
+    smooth functions at eps = 1e-6.
+    """
+    cols = []
+    for j in range(x.shape[-1]):
+        e = np.zeros(x.shape[-1])
+        e[j] = eps
+        cols.append((fun(x + e) - fun(x - e)) / (2 * eps))
+    return np.stack(cols, -1)

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from support import central_difference_jacobian
 
 from quadsim import chardonnay as ch
 from quadsim.mismatch import Mismatch
@@ -78,13 +79,7 @@ def test_drag_acts_on_the_air_relative_velocity():
     np.testing.assert_allclose(f1[:, :6], f2[:, :6], atol=1e-12)
 
 
-def _fd(fun, x, eps=1e-6):
-    cols = []
-    for j in range(x.shape[-1]):
-        e = np.zeros(x.shape[-1])
-        e[j] = eps
-        cols.append((fun(x + e) - fun(x - e)) / (2 * eps))
-    return np.stack(cols, -1)
+_fd = central_difference_jacobian
 
 
 @pytest.mark.parametrize("p", PARAMS)

@@ -3,6 +3,7 @@ and the issue's closed-loop targets on the MuJoCo plant (``chardonnay``)."""
 
 import numpy as np
 import pytest
+from support import central_difference_jacobian
 
 import quadsim
 from controllers.nlmpc import NUA, S, ChardonnayNLMPC, NLMPCOptions
@@ -15,13 +16,7 @@ P = get_params("chardonnay2021")
 RNG = np.random.default_rng(5)
 
 
-def _fd(fun, x, eps=1e-6):
-    cols = []
-    for j in range(x.shape[-1]):
-        e = np.zeros(x.shape[-1])
-        e[j] = eps
-        cols.append((fun(x + e) - fun(x - e)) / (2 * eps))
-    return np.stack(cols, -1)
+_fd = central_difference_jacobian
 
 
 def _ocp_pieces(min_compression=None):
