@@ -62,3 +62,12 @@ def test_demo_leaves_recordings_plots_summary_and_report(tmp_path):
     rows = json.loads((tmp_path / "summary.json").read_text())
     assert rows[0]["scenario"] == "hover" and rows[0]["passed"] is True
     assert "hover" in (tmp_path / "report.html").read_text()
+
+
+def test_bench_sim_script_smoke(capsys):
+    from support import load_script
+
+    speeds = load_script("bench_sim").main(["--repeat", "1", "--duration", "0.5"])
+    assert set(speeds) == {("mujoco", False), ("mujoco", True), ("model", False), ("model", True)}
+    assert all(v > 0 for v in speeds.values())
+    assert "x real time" in capsys.readouterr().out
