@@ -476,12 +476,13 @@ class ChardonnayNLMPC:
                                                  estimate_cup_mass=False))
         coarse._plan_from(x0)
         xc, uc, sc = coarse._x_ref, coarse._u_ref, coarse._sigma
-        ur = np.repeat(uc, f, axis=0)
+        # the coarse QPs meet their bounds to their tolerance only: a warm start must lie inside
+        ur = np.clip(np.repeat(uc, f, axis=0), self.p.u_min, self.p.u_max)
         tc = np.arange(len(xc)) * f
         tf = np.arange(self.steps + 1)
         xr = np.stack([np.interp(tf, tc, xc[:, j]) for j in range(ch.NX)], axis=1)
         xr[0] = x0
-        sigma = np.repeat(sc / f, f)
+        sigma = np.maximum(np.repeat(sc / f, f), 0.0)
         return xr, ur, sigma
 
     def _plan_from(self, x0):
