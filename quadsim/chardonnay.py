@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import integrators
 from .integrators import make_step, step_jacobians
 from .params import ChardonnayParams
 
@@ -59,8 +60,9 @@ VN, VD, TH, THD, GA, GAD, RN, RD = range(8)
 KICK_INDICES = (VN, VD, THD)
 
 
-def _core(x, u, p: ChardonnayParams, wind):
-    """Closed-form solution ``(an, ad, alpha_dd, theta_dd, F)`` of the course system."""
+def _drone_forces(x, u, p: ChardonnayParams, wind):
+    """Arrays, ``sin``/``cos`` of the cup tilt alpha, its rate, and the thrust + gravity +
+    drag force ``(fn, fd)`` on the drone: what the closed form and its Jacobians share."""
     x = np.asarray(x, dtype=float)
     u = np.asarray(u, dtype=float)
     wind = np.asarray(wind, dtype=float)
@@ -68,9 +70,14 @@ def _core(x, u, p: ChardonnayParams, wind):
     th = x[..., TH]
     a = th + x[..., GA]
     wa = x[..., THD] + x[..., GAD]
-    s, c = np.sin(a), np.cos(a)
     fn = -T * np.sin(th) - p.CD * (x[..., VN] - wind[..., 0])
     fd = p.md * p.g - T * np.cos(th) - p.CD * (x[..., VD] - wind[..., 1])
+    return x, u, wind, np.sin(a), np.cos(a), wa, fn, fd
+
+
+def _core(x, u, p: ChardonnayParams, wind):
+    """Closed-form solution ``(an, ad, alpha_dd, theta_dd, F)`` of the course system."""
+    x, u, wind, s, c, wa, fn, fd = _drone_forces(x, u, p, wind)
     f_par = s * fn + c * fd
     f_perp = c * fn - s * fd
     M = p.md + p.mc
@@ -222,17 +229,10 @@ def rod_force_jacobians(x, u, p: ChardonnayParams, wind=(0.0, 0.0)):
 
     ``F = mc (f.e - md g cos a + md l w_a^2) / M``; ``d(f.e)/da = f.e_perp``.
     """
-    x = np.asarray(x, dtype=float)
-    u = np.asarray(u, dtype=float)
-    wind = np.asarray(wind, dtype=float)
+    x, u, wind, s, c, wa, fn, fd = _drone_forces(x, u, p, wind)
     batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1], wind.shape[:-1])
     T = u[..., 0] + u[..., 1]
     th = x[..., TH]
-    a = th + x[..., GA]
-    wa = x[..., THD] + x[..., GAD]
-    s, c = np.sin(a), np.cos(a)
-    fn = -T * np.sin(th) - p.CD * (x[..., VN] - wind[..., 0])
-    fd = p.md * p.g - T * np.cos(th) - p.CD * (x[..., VD] - wind[..., 1])
     f_perp = c * fn - s * fd
     k = p.mc / (p.md + p.mc)
     dFa = k * (f_perp + p.md * p.g * s)
@@ -262,13 +262,7 @@ def discrete_step(x, u, p: ChardonnayParams, method: str = "euler", wind=(0.0, 0
 
 def rollout(x0, us, p: ChardonnayParams, method: str = "euler", wind=(0.0, 0.0)) -> np.ndarray:
     """Roll out ``us: [N, 2]`` from ``x0: [8]``; returns ``[N + 1, 8]``."""
-    step = make_step(_with_wind(wind), p.dt, method)
-    us = np.asarray(us, float)
-    xs = np.empty((len(us) + 1, NX))
-    xs[0] = x0
-    for n, u in enumerate(us):
-        xs[n + 1] = step(xs[n], u, p)
-    return xs
+    return integrators.rollout(make_step(_with_wind(wind), p.dt, method), np.asarray(x0, float), us, p)
 
 
 def jacobians(x, u, p: ChardonnayParams, method: str = "euler", wind=(0.0, 0.0)):

@@ -14,7 +14,7 @@ import numpy as np
 
 Dynamics = Callable[[np.ndarray, np.ndarray, object], np.ndarray]
 
-__all__ = ["euler", "rk4", "INTEGRATORS", "make_step", "step_jacobians"]
+__all__ = ["euler", "rk4", "INTEGRATORS", "make_step", "rollout", "step_jacobians"]
 
 
 def euler(f: Dynamics, dt: float):
@@ -40,6 +40,16 @@ def rk4(f: Dynamics, dt: float):
 
 
 INTEGRATORS = {"euler": euler, "rk4": rk4}
+
+
+def rollout(step, x0, us, p) -> np.ndarray:
+    """Apply ``step(x, u, p)`` along ``us: [N, m]`` from ``x0: [n]``; returns ``[N + 1, n]``."""
+    us = np.asarray(us, float)
+    xs = np.empty((len(us) + 1, len(x0)))
+    xs[0] = x0
+    for k, u in enumerate(us):
+        xs[k + 1] = step(xs[k], u, p)
+    return xs
 
 
 def step_jacobians(f: Dynamics, jac, dt: float, x, u, p, method: str = "euler"):

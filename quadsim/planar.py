@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import integrators
 from .integrators import make_step, step_jacobians
 from .params import PlanarParams
 
@@ -52,13 +53,7 @@ def discrete_step(z, u, p: PlanarParams, method: str = "euler"):
 
 def rollout(z0, us, p: PlanarParams, method: str = "euler") -> np.ndarray:
     """Roll out ``us: [N, 2]`` from ``z0: [6]``; returns ``[N + 1, 6]``."""
-    step = make_step(dynamics, p.dt, method)
-    us = np.asarray(us, float)
-    zs = np.empty((len(us) + 1, NX))
-    zs[0] = z0
-    for n, u in enumerate(us):
-        zs[n + 1] = step(zs[n], u, p)
-    return zs
+    return integrators.rollout(make_step(dynamics, p.dt, method), np.asarray(z0, float), us, p)
 
 
 def continuous_jacobians(z, u, p: PlanarParams):

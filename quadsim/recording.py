@@ -310,7 +310,11 @@ def record(traj, path, scenario=None) -> Path:
     from .scenarios import scenario as get_scenario
 
     sc = scenario if scenario is not None else get_scenario(traj.scenario)
-    rec = Recorder(path, sc, plant=traj.plant)
+    return replay(Recorder(path, sc, plant=traj.plant), traj)
+
+
+def replay(rec: Recorder, traj) -> Path:
+    """Log every step and kick of a finished ``traj`` into ``rec`` and close it."""
     kicks = dict(zip((int(s) for s in traj.kick_steps), traj.kick_values))
     for i in range(traj.steps):
         rec.log_step(i, traj.states[i], traj.controls[i], traj.applied[i], i in kicks)

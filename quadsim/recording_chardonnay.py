@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .recording import PlanarDrawer, Recorder, _kick_delta, register_drawer
+from .recording import PlanarDrawer, Recorder, register_drawer, replay
 from .spill import CUP_HALF_WIDTH, CUP_HEIGHT, rim_level
 
 __all__ = ["ChardonnayDrawer", "cup_outline", "liquid_outline", "record_chardonnay"]
@@ -141,9 +141,4 @@ def record_chardonnay(traj, path, scenario=None):
         rec.rec.log(f"world/cup/{name}", rr.LineStrips3D.from_fields(colors=[color], radii=[0.02]), static=True)
     rec.rec.log("world/liquid", rr.LineStrips3D.from_fields(colors=[[200, 170, 40]], radii=[0.015]),
                 static=True)
-    kicks = dict(zip((int(s) for s in traj.kick_steps), traj.kick_values))
-    for i in range(traj.steps):
-        rec.log_step(i, traj.states[i], traj.controls[i], traj.applied[i], i in kicks)
-        if i in kicks:
-            rec.log_kick(i, traj.states[i + 1] - _kick_delta(traj, kicks[i]), kicks[i], traj.kick_indices)
-    return rec.finish(traj)
+    return replay(rec, traj)

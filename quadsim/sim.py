@@ -120,6 +120,7 @@ def simulate(scenario, controller: Callable | None = None, plant: str = "mujoco"
         bar = progress_bar(total=steps, desc=f"{sc.name} [{plant}]")
     status, error, failed = "ok", "", -1
     k = 0
+    traj = None
     wall0 = _time.perf_counter()
 
     def build(n: int) -> Trajectory:
@@ -186,9 +187,13 @@ def simulate(scenario, controller: Callable | None = None, plant: str = "mujoco"
         status, error, failed = "failed", f"{type(exc).__name__} at step {k}: {exc}", k
         traj = build(k)
         raise SimulationError(error, traj) from exc
+    else:
+        traj = build(steps)
     finally:
         if bar is not None:
             bar.close()
-        if recorder is not None:
-            recorder.finish(build(k if status != "ok" else steps))
-    return build(steps)
+        if recorder is not None and traj is not None:
+            recorder.finish(traj)
+        elif recorder is not None:
+            recorder.finish()
+    return traj

@@ -76,28 +76,17 @@ def hover_controller(p, design=None, actuator=None):
     the gain designed with a rotor lag ``tau`` and wrapped in
     :class:`controllers.lqr.ActuatorPredictor` (delay predictor, mass estimate).
     """
-    from controllers.lqr import ActuatorPredictor, hover_lqr, lag_augmented_gain
+    from controllers.lqr import ActuatorPredictor, hover_lqr
 
     if actuator and "hypotheses" in actuator:
         from controllers.lqr import ActuatorIdentifyingHover
-        hyps = []
-        for h in actuator["hypotheses"]:
-            h = dict(h)
-            dh = dict(HOVER_DESIGN, **(design or {}), **h.get("design", {}))
-            c = hover_controller(p, dh)
-            if h.get("tau", 0.0) > 0:
-                c.K, c.Ki, c.inner_gain = lag_augmented_gain(
-                    p, np.diag(dh["Q"]), dh["R"] * np.eye(2), Qi=dh["Qi"], tau=h["tau"])
-            hyps.append((h.get("delay", 0), h.get("tau", 0.0), c))
+        hyps = [(h.get("delay", 0), h.get("tau", 0.0), _actuator_design(p, design, h))
+                for h in actuator["hypotheses"]]
         kw = {k: v for k, v in actuator.items() if k != "hypotheses"}
         return ActuatorIdentifyingHover(p, hyps, **kw)
     if actuator:
         a = dict(actuator)
-        d = dict(HOVER_DESIGN, **(design or {}), **a.get("design", {}))
-        base = hover_controller(p, d)
-        if a.get("tau", 0.0) > 0:
-            base.K, base.Ki, base.inner_gain = lag_augmented_gain(
-                p, np.diag(d["Q"]), d["R"] * np.eye(2), Qi=d["Qi"], tau=a["tau"])
+        base = _actuator_design(p, design, a)
         return ActuatorPredictor(base, p, delay=a.get("delay", 1), tau=a.get("tau", 0.0),
                                  estimate_mass=a.get("estimate_mass", True))
     d = dict(HOVER_DESIGN, **(design or {}))
@@ -106,6 +95,19 @@ def hover_controller(p, design=None, actuator=None):
                      allocation="weighted", torque_weight=d["torque_weight"],
                      tilt_limit=d["tilt_limit"], rate_limit=d["rate_limit"],
                      error_limit=[lim, np.inf, lim, np.inf, np.inf, np.inf])
+
+
+def _actuator_design(p, design, hypothesis):
+    """The plain hover controller for one actuator hypothesis (its design overrides,
+    and the gain redesigned with the rotor lag ``tau`` when it has one)."""
+    from controllers.lqr import lag_augmented_gain
+
+    d = dict(HOVER_DESIGN, **(design or {}), **hypothesis.get("design", {}))
+    c = hover_controller(p, d)
+    if hypothesis.get("tau", 0.0) > 0:
+        c.K, c.Ki, c.inner_gain = lag_augmented_gain(
+            p, np.diag(d["Q"]), d["R"] * np.eye(2), Qi=d["Qi"], tau=hypothesis["tau"])
+    return c
 
 
 def circle_plan(p, *, theta=None, linearize="flat", design=None, steps=STEPS):
