@@ -241,21 +241,42 @@ class RecoveryReplanner:
 
     def __init__(self, base, params: PlanarParams, z_des, u_ref, Q, R, *, Q_track=None, R_track=None,
                  horizon: int = 100, every: int = 2, max_iter: int = 30, warm_iter: int = 3,
-                 deadline_steps: int = 80, deadline_factor: float = 10.0, kick_threshold: float = 0.25,
-                 forget: float = 0.98, torque_weight: float = 3.95, estimate_mass: bool = True):
+                 deadline_steps: int = 80, deadline_factor: float = 10.0, Q_late=None,
+                 kick_threshold: float = 0.25, forget: float = 0.98, torque_weight: float = 3.95,
+                 estimate_mass: bool = True, method: str = "euler", guesses=("reference",),
+                 rtol: float = 1e-3, warmup=None):
         from .ilqr import PlanarModel
 
         self.base, self.p = base, params
         self.z_des, self.u_ref = np.asarray(z_des, float), np.asarray(u_ref, float)
         self.Q, self.R = np.asarray(Q, float), np.asarray(R, float)
+        if Q_late is None:
+            self.Q_late = self.Q * float(deadline_factor)
+        else:
+            Q_late = np.asarray(Q_late, float)
+            self.Q_late = np.diag(Q_late) if Q_late.ndim == 1 else Q_late
         self.Q_track = self.Q if Q_track is None else np.asarray(Q_track, float)
         self.R_track = self.R if R_track is None else np.asarray(R_track, float)
         self.H, self.every, self.max_iter, self.warm_iter = int(horizon), int(every), int(max_iter), int(warm_iter)
-        self.deadline_steps, self.deadline_factor = int(deadline_steps), float(deadline_factor)
+        self.deadline_steps = int(deadline_steps)
         self.kick_threshold, self.forget = float(kick_threshold), float(forget)
         self.torque_weight, self.estimate_mass = torque_weight, estimate_mass
-        A, B = jacobians(self.z_des[0], self.u_ref[0], params)
-        self.P_plan = dlqr(A, B, self.Q, self.R).P
+        self.method, self.rtol = method, float(rtol)
+        unknown = set(guesses) - set(self.GUESSES)
+        if not guesses or unknown:
+            raise ValueError(f"RecoveryReplanner: guesses must be among {self.GUESSES}, got {guesses}")
+        self.guesses = tuple(guesses)
+        A, B = jacobians(self.z_des[0], self.u_ref[0], params, method)
+        self.P_early = dlqr(A, B, self.Q, self.R).P
+        self.P_plan = dlqr(A, B, self.Q_late, self.R).P
+        self.warmup = None
+        if warmup:
+            w = dict(warmup)
+            wQ = np.diag(np.asarray(w["Q"], float))
+            wL = np.diag(np.asarray(w["Q_late"], float))
+            self.warmup = dict(Q=wQ, Q_late=wL, deadline_steps=int(w["deadline_steps"]),
+                               max_iter=int(w.get("max_iter", self.max_iter)),
+                               P_early=dlqr(A, B, wQ, self.R).P, P_plan=dlqr(A, B, wL, self.R).P)
         self.P_track = dlqr(A, B, self.Q_track, self.R_track).P
         self._model_cls = PlanarModel
         self.reset()
@@ -285,27 +306,77 @@ class RecoveryReplanner:
         if self.b_den > 1.0 and self.b_num > 0:
             self.mass_estimate = float(np.clip(self.b_den / self.b_num, 0.5 * self.p.mass, 2.0 * self.p.mass))
 
-    def _solve(self, z, i, warm):
+    GUESSES = ("reference", "shifted", "hover", "tvlqr")
+
+    def _guess(self, name, z, i, ur, model):
+        """Initial controls ``[H, 2]`` for the converged solve after a kick."""
+        H = len(ur)
+        if name == "reference":
+            return ur.copy()
+        if name == "hover":
+            return np.full((H, 2), 0.5 * model.params.mass * model.params.gravity)
+        if name == "shifted":
+            if self.plan is None or i - self.plan[0] >= len(self.plan[2]):
+                return None
+            us = self.plan[2][i - self.plan[0]:]
+            return np.vstack([us, ur[len(us):]])[:H]
+        # "tvlqr": the closed loop of the TVLQR gains along the reference on the planning model
+        zr = self._window(i, H + 1)[0]
+        K = self._ref_gains(i, H)
+        us, zk = np.empty((H, 2)), np.asarray(z, float)
+        for n in range(H):
+            u = ur[n] + K[n] @ state_error(zk, zr[n])
+            us[n] = allocate_weighted(u[0] + u[1], self.p.arm * (u[0] - u[1]), self.p, self.torque_weight)
+            zk = discrete_step(zk, us[n], model.params, self.method)
+        return us
+
+    def _ref_gains(self, i, H):
+        from .ilqr import tracking_gains
+
+        zr, ur = self._window(i, H + 1)
+        return tracking_gains(self._model_cls(self.p, self.method), zr, ur[:H], self.Q_track, self.R_track,
+                              QN=self.P_track)
+
+    def _cost(self, i, H, pm, Q_early, Q_late, deadline_steps, P_early, P_late):
         from quadsim.costs import QuadraticCost
 
+        zr, ur = self._window(i, H + 1)
+        ur = ur[:H] * (pm.mass / self.p.mass)
+        Q = np.broadcast_to(Q_early, (H + 1, NX, NX)).copy()
+        late = (i + np.arange(H + 1) - self.i_kick) >= deadline_steps
+        Q[late] = Q_late
+        Q[-1] = P_late if late[-1] else P_early
+        return QuadraticCost(Q=Q, z_ref=zr, R=np.broadcast_to(self.R, (H, 2, 2)).copy(), u_ref=ur)
+
+    def _solve(self, z, i, warm):
         from .ilqr import ilqr, tracking_gains
 
         H = self.H
         pm = self.p.replace(mass=self.mass_estimate) if self.estimate_mass else self.p
-        model = self._model_cls(pm)
-        zr, ur = self._window(i, H + 1)
-        ur = ur[:H] * (pm.mass / self.p.mass)
-        Q = np.broadcast_to(self.Q, (H + 1, NX, NX)).copy()
-        late = (i + np.arange(H + 1) - self.i_kick) >= self.deadline_steps
-        Q[late] *= self.deadline_factor
-        Q[-1] = self.P_plan * (self.deadline_factor if late[-1] else 1.0)
-        cost = QuadraticCost(Q=Q, z_ref=zr, R=np.broadcast_to(self.R, (H, 2, 2)).copy(), u_ref=ur)
-        guess = ur.copy() if warm is None else warm
-        res = ilqr(model, cost, z, guess, max_iter=self.max_iter if warm is None else self.warm_iter,
-                   rtol=1e-3)
+        model = self._model_cls(pm, self.method)
+        cost = self._cost(i, H, pm, self.Q, self.Q_late, self.deadline_steps, self.P_early, self.P_plan)
+        if warm is not None:
+            res = ilqr(model, cost, z, warm, max_iter=self.warm_iter, rtol=self.rtol)
+            iters = res.iterations
+        else:
+            w = self.warmup
+            pre = cost if w is None else self._cost(i, H, pm, w["Q"], w["Q_late"], w["deadline_steps"],
+                                                    w["P_early"], w["P_plan"])
+            res, iters = None, 0
+            for name in self.guesses:
+                g = self._guess(name, z, i, cost.u_ref, model)
+                if g is None:
+                    continue
+                r = ilqr(model, pre, z, g, max_iter=self.max_iter if w is None else w["max_iter"], rtol=self.rtol)
+                iters += r.iterations
+                if res is None or r.cost < res.cost:
+                    res = r
+            if w is not None:
+                res = ilqr(model, cost, z, res.us, max_iter=self.max_iter, rtol=self.rtol)
+                iters += res.iterations
         K = tracking_gains(model, res.zs, res.us, self.Q_track, self.R_track, QN=self.P_track)
         self.plan = (i, res.zs, res.us, K)
-        return res.iterations
+        return iters
 
     def __call__(self, z, i):
         import time
@@ -316,7 +387,7 @@ class RecoveryReplanner:
             z = self._window(i, 1)[0][0].copy()
         kicked = i == 0 or self.prev is None
         if self.prev is not None:
-            zp = discrete_step(self.prev[0], self.prev[1], self.p.replace(mass=self.mass_estimate))
+            zp = discrete_step(self.prev[0], self.prev[1], self.p.replace(mass=self.mass_estimate), self.method)
             dv = z[[1, 3, 5]] - zp[[1, 3, 5]]
             kicked = kicked or max(abs(dv[0]), abs(dv[1]), 0.5 * abs(dv[2])) > self.kick_threshold
             if not kicked and self.estimate_mass:

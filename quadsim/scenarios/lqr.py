@@ -62,10 +62,13 @@ CIRCLE_DESIGN = dict(
 # tvlqr_circle recovery: the receding-horizon, control-limited re-planner
 # (controllers.tvlqr.RecoveryReplanner) around the TVLQR plan; docs/lqr.md.
 CIRCLE_REPLAN = dict(
-    Q=(500.0, 5.0, 500.0, 5.0, 2.0, 0.2),       # planning weights [x, vx, y, vy, theta, omega]
-    R=0.02,                                      # per rotor
-    horizon=100, every=2, max_iter=30, warm_iter=3,
-    deadline_steps=80, deadline_factor=10.0,     # weights x10 from 0.8 s after a kick
+    Q=(50.0, 0.5, 50.0, 0.5, 0.2, 0.02),          # planning weights [x, vx, y, vy, theta, omega] ...
+    Q_late=(1e4, 100.0, 1e4, 100.0, 20.0, 2.0),   # ... and from 0.97 s after a kick on
+    R=0.02,                                        # per rotor
+    horizon=100, every=2, max_iter=100, warm_iter=3, deadline_steps=97, method="rk4",
+    # the converged solve after a kick starts from this better-conditioned problem's optimum
+    warmup=dict(Q=(500.0, 5.0, 500.0, 5.0, 2.0, 0.2), Q_late=(5e3, 50.0, 5e3, 50.0, 20.0, 2.0),
+                deadline_steps=80, max_iter=60),
 )
 
 
@@ -148,7 +151,13 @@ def _tvlqr_controller(sc, replan=None):
     plan = base.gains
     r = dict(r)
     Q, R = np.diag(r.pop("Q")), r.pop("R") * np.eye(2)
-    return RecoveryReplanner(base, sc.params, plan.z_des, plan.u_bar, Q, R, Q_track=np.diag(d["Q"]),
+    # The re-planner looks one horizon past the run's end: the circle continued (its flat
+    # reference is periodic), not the last state held (a held state with a nonzero speed
+    # is inconsistent and skews the plans of the last kick).
+    ext = flat_reference(circle(1.0, 10.0), sc.params, len(plan.z_des) + r.get("horizon", 100))
+    z_des = np.vstack([plan.z_des, ext.states[len(plan.z_des):]])
+    u_ref = np.vstack([plan.u_bar, ext.controls[len(plan.u_bar):]])
+    return RecoveryReplanner(base, sc.params, z_des, u_ref, Q, R, Q_track=np.diag(d["Q"]),
                              R_track=d["R"] * np.eye(2), torque_weight=d["torque_weight"], **r)
 
 
