@@ -553,8 +553,9 @@ class ActuatorIdentifyingHover:
 
     def __init__(self, p: PlanarParams, hypotheses, *, forget: float = 0.97, switch_ratio: float = 0.5,
                  kick_threshold: float = 0.2, estimate_mass: bool = True, mass_forget: float = 0.98,
-                 mass_bounds=(0.5, 1.6)):
+                 mass_bounds=(0.5, 1.6), vertical_kick_threshold: float | None = None):
         self.p = p
+        self.vertical_kick_threshold = vertical_kick_threshold
         self.hyp = [(int(d), float(t), c) for d, t, c in hypotheses]
         self.forget, self.switch_ratio, self.kick_threshold = forget, switch_ratio, kick_threshold
         self.estimate_mass, self.mass_forget, self.mass_bounds = estimate_mass, mass_forget, mass_bounds
@@ -584,6 +585,11 @@ class ActuatorIdentifyingHover:
         return u_in + (a - u_in) * (1.0 - e) / r, u_in + (a - u_in) * e
 
     def __call__(self, z, i):
+        return self.commit(self.propose(z, i))
+
+    def propose(self, z, i):
+        """Score the hypotheses and update the mass estimate with the new state ``z``; return the
+        active law's command.  :meth:`commit` must follow with the command actually sent."""
         from quadsim.planar import discrete_step
         z = np.asarray(z, float)
         p = self.p
@@ -600,10 +606,13 @@ class ActuatorIdentifyingHover:
                     new = self.hyp[best][2]
                     new.eta = np.array(old.eta, float, copy=True)
                     self.active = best
-                if self.estimate_mass:
-                    T = float(self.f[self.active].sum())
-                    c = np.cos(self.z_prev[TH])
-                    acc = (z[3] - self.z_prev[3]) / p.dt + p.gravity
+                T = float(self.f[self.active].sum())
+                c = np.cos(self.z_prev[TH])
+                acc = (z[3] - self.z_prev[3]) / p.dt + p.gravity
+                if (self.vertical_kick_threshold is not None
+                        and abs(acc - c * T / self.mhat) * p.dt > self.vertical_kick_threshold):
+                    kick = True     # a vertical kick the rate test missed: keep it out of the mass fit
+                if self.estimate_mass and not kick:
                     self.num = self.mass_forget * self.num + T * c * acc
                     self.den = self.mass_forget * self.den + (T * c) ** 2
                     if self.den > 1e-9 and self.num > 1e-9:
@@ -621,13 +630,204 @@ class ActuatorIdentifyingHover:
         if getattr(ctrl, "inner_gain", None) is not None:
             ctrl.inner_state = a_in - ctrl.u_ref
         u = np.asarray(ctrl(z_in, i), float)
-        # Propagate every hypothesis' actuator model with the command actually sent.
+        self._pending = (z.copy(), kick, ctrl)
+        return u
+
+    def commit(self, u):
+        """Propagate every hypothesis' actuator model with the command ``u`` actually sent."""
+        z, kick, ctrl = self._pending
+        u = np.asarray(u, float)
         hist = [u, self.sent[0], self.sent[1]]
         for h, (dh, th, _) in enumerate(self.hyp):
-            self.f[h], self.a[h] = self._mean_next(self.a[h], hist[dh], th, p.dt)
+            self.f[h], self.a[h] = self._mean_next(self.a[h], hist[dh], th, self.p.dt)
         self.sent = [u.copy(), self.sent[0]]
-        self.z_prev = z.copy()
+        self.z_prev = z
         self.info = dict(getattr(ctrl, "info", {}))
         self.info.update(mass_estimate=self.mhat, actuator_hypothesis=float(self.active),
                          kick_detected=float(kick))
         return u
+
+    @property
+    def thrust_acting(self) -> np.ndarray:
+        """The active hypothesis' mean rotor thrusts over the last step [N]."""
+        return self.f[self.active]
+
+    def confident(self, h: int, ratio: float) -> bool:
+        """Whether hypothesis ``h`` scores below ``ratio`` times every other one (identified)."""
+        others = np.delete(self.S, h)
+        return bool(len(others) == 0 or (self.S[h] > 0 and np.all(self.S[h] < ratio * others)))
+
+
+class KickRecoveryHover:
+    r"""Supervisor: the actuator-identifying hover, plus a constrained re-plan for the kicks it
+    cannot absorb on an identified, instant actuator.
+
+    ``base`` (an :class:`ActuatorIdentifyingHover`) runs at every step: it keeps identifying the
+    actuator and the mass, and its LQR(I) command is sent unless the supervisor is *engaged*.
+    A kick (one-step prediction error of the model with the acting thrust and ``mhat``,
+    ``max(|dvx|, |dvy|, |domega|/2) > kick_threshold``) makes the supervisor consider a re-plan
+    during the next ``engage_window`` steps, as soon as these gates hold:
+
+    * the active hypothesis is ``instant`` (no delay, no lag) and identified
+      (:meth:`ActuatorIdentifyingHover.confident`, score below ``confidence`` x every other one);
+    * the plant is light: ``mhat < light_ratio m`` (the torque available near hover,
+      ``2 r mhat g / 2``, is what limits; heavy and nominal plants keep the LQR);
+    * the re-plan pays: the plan's cost is below ``gain`` x the cost of the LQR law's own
+      closed-loop rollout on the same model and cost (the LQR predicted to saturate / lose).
+
+    Re-plan: from the measured state, box-constrained iLQR (:func:`controllers.ilqr.ilqr`, the
+    shared backward pass with ``box_qp``) on the model with ``mhat`` (``method``, RK4 by default:
+    the plant is continuous), a generic regulation cost constant in time::
+
+        min sum_{n<H} 1/2 |z_n|^2_Q + 1/2 |u_n - u*_mhat|^2_R + 1/2 |z_H|^2_{P_inf},  0 <= u_n <= 10,
+
+    warm-started with the LQR rollout's controls (``max_iter``), then re-solved every
+    ``every`` steps from the measured state with ``warm_iter`` iterations (real-time iteration),
+    tracked in between by TVLQR gains along the plan and the weighted allocation.  Released to the
+    LQR when the state is back inside ``release`` (|position|, |velocity|, |theta|, |omega|), on a
+    kick whose gates fail, or when the plan runs out.
+    """
+
+    def __init__(self, base: "ActuatorIdentifyingHover", p: PlanarParams, Q, R, *, instant: int = 0,
+                 horizon: int = 100, every: int = 2, max_iter: int = 30, warm_iter: int = 3,
+                 method: str = "rk4", light_ratio: float = 0.9, confidence: float = 0.5,
+                 gain: float = 1.0, engage_window: int = 30, kick_threshold: float = 0.25,
+                 release=(0.05, 0.1, 0.05, 0.3), torque_weight: float = 3.95, track_Q=None, track_R=None,
+                 time_weight=None, release_ratio=None, release_every: int = 10,
+                 engage_distance: float = 0.0, peak_margin: float = -np.inf):
+        self.base, self.p = base, p
+        self.Q, self.R = np.asarray(Q, float), np.asarray(R, float)
+        self.track_Q = self.Q if track_Q is None else np.asarray(track_Q, float)
+        self.track_R = self.R if track_R is None else np.asarray(track_R, float)
+        self.instant, self.H, self.every = int(instant), int(horizon), int(every)
+        self.max_iter, self.warm_iter, self.method = int(max_iter), int(warm_iter), method
+        self.light_ratio, self.confidence, self.gain = float(light_ratio), float(confidence), float(gain)
+        self.engage_window, self.kick_threshold = int(engage_window), float(kick_threshold)
+        self.release = tuple(release)
+        self.torque_weight = torque_weight
+        self.time_weight = None if time_weight is None else tuple(float(v) for v in time_weight)
+        self.release_ratio = None if release_ratio is None else float(release_ratio)
+        self.release_every = int(release_every)
+        self.engage_distance, self.peak_margin = float(engage_distance), float(peak_margin)
+        self.reset()
+
+    def reset(self):
+        self.base.reset()
+        self.i_kick = 0
+        self.decisions = []          # one dict per engagement decision (costs, predicted peak distances)
+        self.plan = None            # (start step, zs [H+1, 6], us [H, 2], K [H, 2, 6])
+        self.prev = None            # (z, thrust acting over the step) of the last call
+        self.candidate = None       # step of the last kick still waiting for a decision
+        self.info = {}
+
+    def _model(self, mhat):
+        from .ilqr import PlanarModel
+        return PlanarModel(self.p.replace(mass=mhat), self.method)
+
+    def _cost(self, pm, i):
+        from quadsim.costs import QuadraticCost
+        H = self.H
+        A, B = jacobians(np.zeros(NX), hover_control(pm), pm, self.method)
+        Q = np.broadcast_to(self.Q, (H + 1, NX, NX)).copy()
+        Q[-1] = dlqr(A, B, self.Q, self.R).P
+        if self.time_weight is not None:
+            # Time-weighted error (ITSE-like): W(t) = 1 + (t / t_w)^k, t the time since the kick.
+            k, t_w = self.time_weight
+            t = (i - self.i_kick + np.arange(H + 1)) * self.p.dt
+            Q *= (1.0 + (t / t_w) ** k)[:, None, None]
+        return QuadraticCost(Q=Q, z_ref=np.zeros((H + 1, NX)), R=np.broadcast_to(self.R, (H, 2, 2)).copy(),
+                             u_ref=np.tile(hover_control(pm), (H, 1)))
+
+    def _lqr_rollout(self, z, i, pm):
+        """The active LQR law's closed loop on the planning model (a copy: no side effects)."""
+        import copy
+        from quadsim.planar import discrete_step
+        ctrl = copy.deepcopy(self.base.hyp[self.base.active][2])
+        zs, us = [np.asarray(z, float)], []
+        for n in range(self.H):
+            u = np.asarray(ctrl(zs[-1], i + n), float)
+            us.append(u)
+            zs.append(discrete_step(zs[-1], u, pm, self.method))
+        return np.array(zs), np.array(us)
+
+    def _solve(self, z, guess, iters, model, cost):
+        from .ilqr import ilqr, tracking_gains
+        res = ilqr(model, cost, z, guess, max_iter=iters, rtol=1e-3)
+        return res, tracking_gains(model, res.zs, res.us, self.track_Q, self.track_R, QN=cost.Q[-1])
+
+    def _released(self, z):
+        rp, rv, rth, rw = self.release
+        return (np.hypot(z[0], z[2]) < rp and np.hypot(z[1], z[3]) < rv and abs(z[TH]) < rth
+                and abs(z[TH + 1]) < rw)
+
+    def __call__(self, z, i):
+        import time
+
+        from quadsim.planar import discrete_step
+        t0 = time.perf_counter()
+        z = np.asarray(z, float)
+        if not np.all(np.isfinite(z)):
+            z = np.zeros(NX)
+        b = self.base
+        u_lqr = b.propose(z, i)
+        mhat = b.mhat
+        pm = self.p.replace(mass=mhat)
+        kick = i == 0
+        if self.prev is not None:
+            zp = discrete_step(self.prev[0], self.prev[1], pm, self.method)
+            dv = z[[1, 3, 5]] - zp[[1, 3, 5]]
+            kick = kick or max(abs(dv[0]), abs(dv[1]), 0.5 * abs(dv[2])) > self.kick_threshold
+        if kick:
+            self.candidate = self.i_kick = i
+            if self.plan is not None and not self._gates():
+                self.plan = None
+        solved, iters, engaged_now = False, 0, False
+        if self.candidate is not None and i - self.candidate <= self.engage_window and self._gates():
+            model, cost = self._model(mhat), self._cost(pm, i)
+            zl, ul = self._lqr_rollout(z, i, pm)
+            res, K = self._solve(z, ul, self.max_iter, model, cost)
+            iters, solved = res.iterations, True
+            peak_l = float(np.max(np.hypot(zl[:, 0], zl[:, 2])))
+            peak_p = float(np.max(np.hypot(res.zs[:, 0], res.zs[:, 2])))
+            self.last_decision = dict(step=i, lqr_cost=float(cost.value(zl, ul)), plan_cost=float(res.cost),
+                                      lqr_peak=peak_l, plan_peak=peak_p)
+            self.decisions.append(self.last_decision)
+            if (res.cost < self.gain * cost.value(zl, ul) and peak_l > self.engage_distance
+                    and peak_p < peak_l - self.peak_margin):
+                self.plan = (i, res.zs, res.us, K)
+                engaged_now = True
+            self.candidate = None
+        elif self.candidate is not None and i - self.candidate > self.engage_window:
+            self.candidate = None
+        if self.plan is not None and not engaged_now:
+            j = i - self.plan[0]
+            if j >= len(self.plan[2]) or self._released(z) or self.base.active != self.instant:
+                self.plan = None
+            elif self.every and j % self.every == 0:
+                warm = np.vstack([self.plan[2][j:], np.repeat(self.plan[2][-1:], j, axis=0)])
+                model, cost = self._model(mhat), self._cost(pm, i)
+                res, K = self._solve(z, warm, self.warm_iter, model, cost)
+                iters, solved = res.iterations, True
+                self.plan = (i, res.zs, res.us, K)
+                if (self.release_ratio is not None and (i - self.i_kick) % self.release_every == 0
+                        and cost.value(*self._lqr_rollout(z, i, pm)) <= self.release_ratio * res.cost):
+                    self.plan = None          # the LQR law is as good from here: hand back
+        if self.plan is not None:
+            j = i - self.plan[0]
+            _, zs, us, K = self.plan
+            u = us[j] + K[j] @ state_error(z, zs[j])
+            u = np.clip(allocate_weighted(u[0] + u[1], self.p.arm * (u[0] - u[1]), self.p, self.torque_weight),
+                        self.p.u_min, self.p.u_max)
+        else:
+            u = u_lqr
+        b.commit(u)
+        self.prev = (z.copy(), b.thrust_acting.copy())
+        self.info = dict(b.info)
+        self.info.update(replan=float(solved), iterations=float(iters), engaged=float(self.plan is not None),
+                         solve_time=time.perf_counter() - t0)
+        return u
+
+    def _gates(self) -> bool:
+        b = self.base
+        return (b.active == self.instant and b.confident(self.instant, self.confidence)
+                and b.mhat < self.light_ratio * self.p.mass)

@@ -42,11 +42,17 @@ MASS_STUDY = [0.5, 0.55, 0.6, 0.65, 1.4, 1.5, 1.6, 1.7]
 
 
 def run_one(args):
-    case, seed = args
+    case, seed, recovery, actuator = (args + (None, None))[:4]
     import quadsim
     from quadsim.scenarios.lqr import worst_distance_after_kicks
 
     sc = quadsim.scenario("lqr_hover")
+    if actuator:
+        sc.extras["actuator"] = dict(sc.extras["actuator"], **actuator)
+    if recovery is not None:
+        # The controller variant under test: the actuator-identifying hover with (a dict) or
+        # without ({} / False) the supervised kick re-plan (controllers.lqr.KickRecoveryHover).
+        sc.extras["actuator"] = dict(sc.extras["actuator"], recovery=recovery)
     try:
         traj = quadsim.simulate(sc, plant="mujoco", disturbance=True, mismatch=case, seed=seed)
     except quadsim.SimulationError as exc:
@@ -102,6 +108,47 @@ def kick_bound(p, kick, steps: int = 90, stay: int = 60):
     return tuple(out)
 
 
+def generic_recovery_bound(p, kick, steps: int = 90, horizon: int = 150):
+    """Best distance [m] ``steps`` after one kick (from rest, mass known, no lag) over a grid of
+    *generic* recovery costs: constant-in-time regulation weights, optionally time-weighted
+    (ITSE-like, ``Q (1 + (t/t_w)^k)``), none of which singles out the metric's instant.
+
+    The grid: position weight 100 / 1000, velocity 0.1 / 1 / 10, tilt 0.1 / 1 / 10 (rate a tenth),
+    R 0.002 / 0.02, time weight none / (1, 0.1 s) / (2, 0.3 s); RK4 model, terminal the stationary
+    cost-to-go, box-constrained iLQR from 4 initial guesses per cost.  Returns ``(best distance, cost)``.
+    """
+    from controllers.ilqr import PlanarModel, ilqr
+    from controllers.lqr import dlqr
+    from quadsim.costs import QuadraticCost
+    from quadsim.planar import hover_control, jacobians
+
+    model, H = PlanarModel(p, "rk4"), horizon
+    hov = np.tile(hover_control(p), (H, 1))
+    A, B = jacobians(np.zeros(6), hover_control(p), p, "rk4")
+    z0 = np.zeros(6)
+    z0[[1, 3, 5]] = kick
+    best = (np.inf, None)
+    for qp in (100.0, 1000.0):
+        for qv in (0.1, 1.0, 10.0):
+            for qth in (0.1, 1.0, 10.0):
+                for R in (0.002, 0.02):
+                    for tw in (None, (1.0, 0.1), (2.0, 0.3)):
+                        Qd = np.diag([qp, qv, qp, qv, qth, qth / 10])
+                        Q = np.broadcast_to(Qd, (H + 1, 6, 6)).copy()
+                        Q[-1] = dlqr(A, B, Qd, R * np.eye(2)).P
+                        if tw:
+                            Q *= (1 + (np.arange(H + 1) * p.dt / tw[1]) ** tw[0])[:, None, None]
+                        cost = QuadraticCost(Q=Q, z_ref=np.zeros((H + 1, 6)),
+                                             R=np.broadcast_to(R * np.eye(2), (H, 2, 2)).copy(), u_ref=hov)
+                        r = min((ilqr(model, cost, z0, g, max_iter=200)
+                                 for g in (hov, 0.3 * hov, np.tile([p.u_max, p.u_min], (H, 1)),
+                                           np.tile([p.u_min, p.u_max], (H, 1)))), key=lambda r: r.cost)
+                        d = float(np.hypot(r.zs[steps, 0], r.zs[steps, 2]))
+                        if d < best[0]:
+                            best = (d, dict(Q=[qp, qv, qp, qv, qth, qth / 10], R=R, time_weight=tw))
+    return best
+
+
 def bound_study(seeds, mass):
     import quadsim
     from quadsim.disturbance import CourseDisturbance
@@ -142,21 +189,65 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="2 seeds, the nominal case only")
     ap.add_argument("--bound", type=str, default=None, help="comma-separated seeds: physical bound study")
     ap.add_argument("--bound-mass", type=float, default=1.0)
+    ap.add_argument("--generic-bound", type=str, default=None,
+                    help="comma-separated seed:kick pairs: best 0.9 s distance over a grid of generic "
+                         "recovery costs (generic_recovery_bound), at --bound-mass")
+    ap.add_argument("--cases", type=str, default=None,
+                    help="only these cases, ';'-separated k=v,k=v lists ('nominal' for none), e.g. 'mass=0.8;nominal'")
+    ap.add_argument("--seed-list", type=str, default=None, help="comma-separated seeds instead of 0..N-1")
+    ap.add_argument("--recovery", type=str, default=None,
+                    help="JSON dict of KickRecoveryHover options ('default': the scenario's HOVER_RECOVERY; "
+                         "'off': without the re-plan); default: the scenario's controller as it is")
+    ap.add_argument("--actuator", type=str, default=None,
+                    help="JSON dict merged into the scenario's HOVER_ACTUATOR (ActuatorIdentifyingHover options)")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "sweep_lqr_hover")
     a = ap.parse_args(argv)
+    if a.generic_bound:
+        import quadsim
+        from quadsim.disturbance import CourseDisturbance
+
+        p0 = quadsim.get_params("ilqr2022")
+        p = p0.replace(mass=p0.mass * a.bound_mass)
+        rows = []
+        for pair in a.generic_bound.split(","):
+            seed, k = (int(v) for v in pair.split(":"))
+            kick = CourseDisturbance(p.dt, 1000, (1, 3, 5), seed=seed).kick(100 * k)
+            d, c = generic_recovery_bound(p, kick)
+            rows.append({"seed": seed, "kick": k, "mass": a.bound_mass, "best_distance_m": d, "cost": c})
+            print(f"mass x{a.bound_mass} seed {seed} kick {k} {np.round(kick, 2).tolist()}: best generic "
+                  f"recovery {d:.3f} m at 0.9 s ({c})", flush=True)
+        a.out.mkdir(parents=True, exist_ok=True)
+        (a.out / f"generic_bound_mass{a.bound_mass:g}.json").write_text(json.dumps(rows, indent=1))
+        return rows
     if a.bound:
         rows = bound_study([int(s) for s in a.bound.split(",")], a.bound_mass)
         a.out.mkdir(parents=True, exist_ok=True)
         (a.out / f"bound_mass{a.bound_mass:g}.json").write_text(json.dumps(rows, indent=1))
         return rows
     jobs = []
+    recovery = None
+    if a.recovery == "off":
+        recovery = False
+    elif a.recovery == "default":
+        from quadsim.scenarios.lqr import HOVER_RECOVERY
+        recovery = dict(HOVER_RECOVERY)
+    elif a.recovery:
+        recovery = json.loads(a.recovery)
     if a.quick:
         jobs = [({}, s) for s in range(2)]
+    elif a.cases:
+        seeds = [int(s) for s in a.seed_list.split(",")] if a.seed_list else list(range(a.seeds))
+        cases = [{} if c.strip() == "nominal" else
+                 {k: (int(v) if k == "delay" else float(v)) for k, v in (kv.split("=") for kv in c.split(","))}
+                 for c in a.cases.split(";")]
+        jobs = [(c, s) for c in cases for s in seeds]
     else:
         jobs += [(c, s) for c in TARGET_CASES for s in range(a.seeds)]
         jobs += [(c, s) for c in ENVELOPE_CASES for s in range(a.envelope_seeds)]
         if a.mass_study:
             jobs += [({"mass": m}, s) for m in MASS_STUDY for s in range(20)]
+    actuator = json.loads(a.actuator) if a.actuator else None
+    jobs = [j + (recovery, actuator) for j in jobs]
     if a.workers > 1:
         with ProcessPoolExecutor(a.workers) as ex:
             rows = list(ex.map(run_one, jobs, chunksize=4))

@@ -217,3 +217,36 @@ def test_hover_identifies_the_actuator_on_mujoco(corner, expected):
     names = [(d, t) for d, t, _ in ctrl.hyp]
     share = np.mean(h == names.index(expected))
     assert share > 0.9, (corner, np.bincount(h, minlength=len(names)))
+
+
+def _supervised(sc):
+    from quadsim.scenarios.lqr import HOVER_ACTUATOR, HOVER_RECOVERY, hover_controller
+
+    return hover_controller(sc.params, actuator=dict(HOVER_ACTUATOR, recovery=dict(HOVER_RECOVERY)))
+
+
+@pytest.mark.parametrize("corner", [{}, {"motor_lag": 0.03}])
+def test_kick_recovery_supervisor_leaves_nominal_and_lagging_plants_to_the_lqr(corner):
+    """Gates closed (plant not light / actuator not instant): the supervised hover sends exactly the
+    actuator-identifying hover's commands."""
+    sc = quadsim.scenario("lqr_hover")
+    ctrl = _supervised(sc)
+    a = quadsim.simulate(sc, ctrl, plant="mujoco", disturbance=True, mismatch=corner, seed=11)
+    b = quadsim.simulate(sc, plant="mujoco", disturbance=True, mismatch=corner, seed=11)
+    assert not np.any(a.solver["engaged"])
+    np.testing.assert_array_equal(a.controls, b.controls)
+
+
+def test_kick_recovery_supervisor_engages_on_the_light_plant():
+    """Mass x0.8: the re-plan engages after the kicks; each engaged plan beat the LQR's own
+    rollout on the re-plan's cost (a feasible sequence), and the thrust stays in [0, 10]."""
+    sc = quadsim.scenario("lqr_hover")
+    ctrl = _supervised(sc)
+    traj = quadsim.simulate(sc, ctrl, plant="mujoco", disturbance=True, mismatch={"mass": 0.8}, seed=86)
+    assert np.any(traj.solver["engaged"]) and ctrl.decisions
+    assert all(d["plan_cost"] <= d["lqr_cost"] for d in ctrl.decisions)
+    assert np.all((traj.controls >= 0) & (traj.controls <= 10))
+    assert np.max(np.hypot(traj.states[:, 0], traj.states[:, 2])) < 1.0
+    # The mass estimate (the light gate) is the plant's 0.48 kg on most steps; a vertical kick with a
+    # small rate kick escapes the rate-based kick test and biases it for a while (docs/lqr.md).
+    assert np.mean(np.abs(traj.solver["mass_estimate"][100:] - 0.48) < 0.02) > 0.8

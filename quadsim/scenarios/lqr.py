@@ -26,7 +26,7 @@ from ..params import get_params
 from ..references import circle, flat_reference, naive_reference
 from .base import Criterion, Scenario
 
-__all__ = ["build", "HOVER_DESIGN", "CIRCLE_DESIGN", "CIRCLE_REPLAN", "HOVER_ACTUATOR", "hover_controller", "circle_plan",
+__all__ = ["build", "HOVER_DESIGN", "HOVER_RECOVERY", "CIRCLE_DESIGN", "CIRCLE_REPLAN", "HOVER_ACTUATOR", "hover_controller", "circle_plan",
            "recovery_times", "worst_distance_after_kicks"]
 
 STEPS = 1000
@@ -51,6 +51,18 @@ HOVER_PREDICTOR = dict(delay=1, tau=0.03, design=dict(tilt_limit=0.4))
 HOVER_ACTUATOR = dict(hypotheses=[dict(delay=0, tau=0.0), dict(delay=1, tau=0.0),
                                   dict(delay=0, tau=0.03, design=dict(tilt_limit=0.4)),
                                   dict(delay=1, tau=0.03, design=dict(tilt_limit=0.4, R=0.07, torque_weight=2.5))])
+
+# lqr_hover, supervised kick re-plan (docs/lqr.md, "Supervised kick re-plan"):
+# controllers.lqr.KickRecoveryHover around the actuator-identifying hover; engaged
+# only on an identified instant actuator, a light plant (mhat < 0.9 m) and when the
+# constrained plan beats the LQR's own rollout; a generic time-weighted regulation cost.
+HOVER_RECOVERY = dict(
+    Q=(100.0, 10.0, 100.0, 10.0, 2.0, 0.2),     # planning weights [x, vx, y, vy, theta, omega]
+    R=0.02,                                      # per rotor
+    time_weight=(1.0, 0.1),                      # Q x (1 + t / 0.1 s), t since the kick (ITSE-like)
+    horizon=100, every=2, max_iter=30, warm_iter=3, method="rk4",
+    light_ratio=0.9, confidence=0.5, gain=0.8, release_ratio=1.1,
+)
 
 # tvlqr_circle design: tracker weights and the integral weight.
 CIRCLE_DESIGN = dict(
@@ -82,11 +94,21 @@ def hover_controller(p, design=None, actuator=None):
     from controllers.lqr import ActuatorPredictor, hover_lqr
 
     if actuator and "hypotheses" in actuator:
-        from controllers.lqr import ActuatorIdentifyingHover
+        from controllers.lqr import ActuatorIdentifyingHover, KickRecoveryHover
         hyps = [(h.get("delay", 0), h.get("tau", 0.0), _actuator_design(p, design, h))
                 for h in actuator["hypotheses"]]
-        kw = {k: v for k, v in actuator.items() if k != "hypotheses"}
-        return ActuatorIdentifyingHover(p, hyps, **kw)
+        kw = {k: v for k, v in actuator.items() if k not in ("hypotheses", "recovery")}
+        ident = ActuatorIdentifyingHover(p, hyps, **kw)
+        rec = actuator.get("recovery")
+        if not rec:
+            return ident
+        rec = dict(rec)
+        instant = [i for i, h in enumerate(actuator["hypotheses"])
+                   if h.get("delay", 0) == 0 and h.get("tau", 0.0) == 0.0][0]
+        d = dict(HOVER_DESIGN, **(design or {}))
+        Q, R = np.diag(rec.pop("Q", d["Q"])), rec.pop("R", d["R"]) * np.eye(2)
+        return KickRecoveryHover(ident, p, Q, R, instant=instant, torque_weight=d["torque_weight"],
+                                 track_Q=np.diag(d["Q"]), track_R=d["R"] * np.eye(2), **rec)
     if actuator:
         a = dict(actuator)
         base = _actuator_design(p, design, a)
