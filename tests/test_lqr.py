@@ -247,6 +247,7 @@ def test_kick_recovery_supervisor_engages_on_the_light_plant():
     assert all(d["plan_cost"] <= d["lqr_cost"] for d in ctrl.decisions)
     assert np.all((traj.controls >= 0) & (traj.controls <= 10))
     assert np.max(np.hypot(traj.states[:, 0], traj.states[:, 2])) < 1.0
-    # The mass estimate (the light gate) is the plant's 0.48 kg on most steps; a vertical kick with a
-    # small rate kick escapes the rate-based kick test and biases it for a while (docs/lqr.md).
-    assert np.mean(np.abs(traj.solver["mass_estimate"][100:] - 0.48) < 0.02) > 0.8
+    # The mass estimate (the light gate) is the plant's 0.48 kg after the first second, kicks and all:
+    # the kick at step 600 (vy -0.90 m/s, rate kick 0.18 rad/s, below the rate test's 0.2) biased it
+    # to 0.585 kg before the vertical kick test (vertical_kick_threshold).
+    assert np.all(np.abs(traj.solver["mass_estimate"][100:] - 0.48) < 0.005)

@@ -50,7 +50,10 @@ HOVER_DESIGN = dict(
 HOVER_PREDICTOR = dict(delay=1, tau=0.03, design=dict(tilt_limit=0.4))
 HOVER_ACTUATOR = dict(hypotheses=[dict(delay=0, tau=0.0), dict(delay=1, tau=0.0),
                                   dict(delay=0, tau=0.03, design=dict(tilt_limit=0.4)),
-                                  dict(delay=1, tau=0.03, design=dict(tilt_limit=0.4, R=0.07, torque_weight=2.5))])
+                                  dict(delay=1, tau=0.03, design=dict(tilt_limit=0.4, R=0.07, torque_weight=2.5))],
+                      # steps whose vertical velocity misses the model's by > 0.25 m/s are kicks
+                      # (the rate test misses a vertical kick with a small rate kick): not in the mass fit
+                      vertical_kick_threshold=0.25)
 
 # lqr_hover, supervised kick re-plan (docs/lqr.md, "Supervised kick re-plan"):
 # controllers.lqr.KickRecoveryHover around the actuator-identifying hover; engaged
@@ -75,12 +78,13 @@ CIRCLE_DESIGN = dict(
 # (controllers.tvlqr.RecoveryReplanner) around the TVLQR plan; docs/lqr.md.
 CIRCLE_REPLAN = dict(
     Q=(50.0, 0.5, 50.0, 0.5, 0.2, 0.02),          # planning weights [x, vx, y, vy, theta, omega] ...
-    Q_late=(1e4, 100.0, 1e4, 100.0, 20.0, 2.0),   # ... and from 0.97 s after a kick on
+    Q_late=(1e4, 100.0, 1e4, 100.0, 50.0, 10.0),  # ... and from 0.97 s after a kick on
     R=0.02,                                        # per rotor
     horizon=100, every=2, max_iter=100, warm_iter=3, deadline_steps=97, method="rk4",
     # the converged solve after a kick starts from this better-conditioned problem's optimum
     warmup=dict(Q=(500.0, 5.0, 500.0, 5.0, 2.0, 0.2), Q_late=(5e3, 50.0, 5e3, 50.0, 20.0, 2.0),
                 deadline_steps=80, max_iter=60),
+    model_tol=0.015, model_patience=20,            # one-step prediction check -> plain tracker
 )
 
 
