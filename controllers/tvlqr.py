@@ -199,30 +199,46 @@ class RecoveryReplanner:
     by a deadline needs the thrust limits *in* the problem.  This controller
     solves, from the measured state ``z_i``, the finite-horizon problem::
 
-        min  sum_{n=0}^{H-1} 1/2 |z_n - zdes_{i+n}|^2_{W_n Q} + 1/2 |u_n - ubar_{i+n}|^2_R
-             + 1/2 |z_H - zdes_{i+H}|^2_{P_inf}
+        min  sum_{n=0}^{H-1} 1/2 |z_n - zdes_{i+n}|^2_{Q_n} + 1/2 |u_n - ubar_{i+n}|^2_R
+             + 1/2 |z_H - zdes_{i+H}|^2_{P_H}
         s.t. z_{n+1} = F_mhat(z_n, u_n),  u_min <= u_n <= u_max,
 
     by box-constrained iLQR (:func:`controllers.ilqr.ilqr`, whose backward pass
     is the shared :func:`controllers.riccati.backward_pass`), with:
 
-    * *recovery-deadline weights* ``W_n = deadline_factor`` for the stages at
-      least ``deadline_steps`` after the last detected kick, 1 before: the
-      plan may trade tracking just after a kick for being back by the
-      deadline (a quadratic cost with constant weights recovers
-      exponentially and misses it);
+    * *recovery-deadline weights*: ``Q_n = Q`` on the stages less than
+      ``deadline_steps`` after the last detected kick, ``Q_late`` from then on
+      (default ``deadline_factor * Q``); ``P_H`` is the stationary cost-to-go of
+      the weight of the last stage.  A small ``Q`` lets the plan give up tracking
+      just after a kick in exchange for being back by the deadline; the velocity
+      and attitude terms of ``Q_late`` make it arrive *calm*, so that the next
+      kick does not add to a swing that is still going on;
+    * the planning model ``F`` (``method``: Euler as in the seeds, or RK4, which
+      predicts the continuous plant's bang-bang manoeuvres much better);
     * *kick detection* by the one-step prediction error of the model,
       ``max(|dvx|, |dvy|, |domega|/2) > kick_threshold``: a kick starts a
-      fully converged solve (``max_iter``) warm-started with the reference
-      controls; otherwise the plan is re-solved every ``every`` steps from the
-      measured state with ``warm_iter`` iterations warm-started with the
-      shifted plan (real-time iteration);
+      converged solve (``max_iter``) from each of ``guesses`` (``"reference"``
+      controls, the ``"shifted"`` previous plan, ``"hover"`` thrust, the
+      ``"tvlqr"`` closed loop on the model), the cheapest kept; with ``warmup``
+      (a dict ``Q, Q_late, deadline_steps, max_iter``) the guesses are first
+      solved on that better-conditioned problem and its optimum starts the
+      final solve (continuation: the stiff deadline problem has poor local
+      minima from the reference controls).  Otherwise the plan is re-solved
+      every ``every`` steps from the measured state with ``warm_iter``
+      iterations warm-started with the shifted plan (real-time iteration);
     * *thrust-gain (mass) estimate*: the plant's mass is unknown; from the
       measured velocity change, ``dv/dt + g e_y = b T n(theta)`` with
       ``b = 1/m``, ``b`` is estimated by exponentially forgetting least
       squares (factor ``forget``, kick steps excluded),
       ``bhat = sum T n.(dv/dt + g e_y) / sum T^2``; the planning model uses
       ``mhat = 1/bhat`` (clipped to [0.5, 2] x the model's) and its hover thrust;
+    * *model check* (``model_tol`` [rad/s], None = off): the exponentially
+      weighted RMS (factor 0.95) of the one-step prediction error of the rate,
+      ``omega+ = omega + dt r (u1 - u2) / I`` (mass-free: exact on the model
+      whatever the mass), on the steps without a kick; after ``model_patience``
+      consecutive steps above ``model_tol`` the plant is taken not to be the
+      instant-thrust model the plans assume
+      (motor lag, delay) and control passes, for good, to ``base``;
     * between re-plans the plan is tracked by TVLQR gains along it
       (:func:`controllers.ilqr.tracking_gains`, weights ``Q_track``,
       ``R_track``, terminal the stationary cost-to-go), and the wrench goes
@@ -230,13 +246,17 @@ class RecoveryReplanner:
 
     Before the first solve and if a plan runs out, ``base`` (e.g. the
     :class:`TVLQRController`) is used.  ``info``: ``replan`` (1 on a solve
-    step), ``iterations``, ``mass_estimate`` [kg], ``solve_time`` [s].
+    step), ``iterations``, ``mass_estimate`` [kg], ``prediction_error``
+    (the kick test's statistic), ``fallback`` (1 once handed to ``base``),
+    ``solve_time`` [s].
 
     Args:
         base: fallback controller ``base(z, i)``.
         params: model parameters.
-        z_des: ``[M, 6]`` desired states, ``u_ref: [M, 2]`` their thrusts (held beyond ``M``).
-        Q, R: planning weights; Q_track, R_track: tracking weights (default Q, R).
+        z_des: ``[M, 6]`` desired states, ``u_ref: [M, 2]`` their thrusts (held beyond ``M``;
+            give them one horizon past the run's end).
+        Q, R: planning weights; Q_late: weights from the deadline on (``[6]`` or ``[6, 6]``);
+        Q_track, R_track: tracking weights (default Q, R).
     """
 
     def __init__(self, base, params: PlanarParams, z_des, u_ref, Q, R, *, Q_track=None, R_track=None,
@@ -244,7 +264,7 @@ class RecoveryReplanner:
                  deadline_steps: int = 80, deadline_factor: float = 10.0, Q_late=None,
                  kick_threshold: float = 0.25, forget: float = 0.98, torque_weight: float = 3.95,
                  estimate_mass: bool = True, method: str = "euler", guesses=("reference",),
-                 rtol: float = 1e-3, warmup=None):
+                 rtol: float = 1e-3, warmup=None, model_tol: float | None = None, model_patience: int = 20):
         from .ilqr import PlanarModel
 
         self.base, self.p = base, params
@@ -262,6 +282,7 @@ class RecoveryReplanner:
         self.kick_threshold, self.forget = float(kick_threshold), float(forget)
         self.torque_weight, self.estimate_mass = torque_weight, estimate_mass
         self.method, self.rtol = method, float(rtol)
+        self.model_tol, self.model_patience = model_tol, int(model_patience)
         unknown = set(guesses) - set(self.GUESSES)
         if not guesses or unknown:
             raise ValueError(f"RecoveryReplanner: guesses must be among {self.GUESSES}, got {guesses}")
@@ -287,7 +308,9 @@ class RecoveryReplanner:
         self.i_kick = 0
         self.b_num = self.b_den = 0.0
         self.mass_estimate = self.p.mass
-        self.info = {"replan": 0.0, "iterations": 0.0, "mass_estimate": self.p.mass, "solve_time": 0.0}
+        self.pe_ms, self.pe_count, self.fallback = 0.0, 0, False
+        self.info = {"replan": 0.0, "iterations": 0.0, "mass_estimate": self.p.mass, "prediction_error": 0.0,
+                     "rate_error": 0.0, "fallback": 0.0, "solve_time": 0.0}
         if hasattr(self.base, "reset"):
             self.base.reset()
 
@@ -365,8 +388,10 @@ class RecoveryReplanner:
             res, iters = None, 0
             for name in self.guesses:
                 g = self._guess(name, z, i, cost.u_ref, model)
-                if g is None:
-                    continue
+                if g is None:       # no previous plan to shift
+                    if res is not None or name != self.guesses[-1]:
+                        continue
+                    g = cost.u_ref.copy()
                 r = ilqr(model, pre, z, g, max_iter=self.max_iter if w is None else w["max_iter"], rtol=self.rtol)
                 iters += r.iterations
                 if res is None or r.cost < res.cost:
@@ -385,16 +410,35 @@ class RecoveryReplanner:
         z = np.asarray(z, float)
         if not np.all(np.isfinite(z)):
             z = self._window(i, 1)[0][0].copy()
-        kicked = i == 0 or self.prev is None
+        first = i == 0 or self.prev is None
+        kicked = False
+        miss = rate_miss = 0.0
         if self.prev is not None:
             zp = discrete_step(self.prev[0], self.prev[1], self.p.replace(mass=self.mass_estimate), self.method)
             dv = z[[1, 3, 5]] - zp[[1, 3, 5]]
-            kicked = kicked or max(abs(dv[0]), abs(dv[1]), 0.5 * abs(dv[2])) > self.kick_threshold
+            miss = max(abs(dv[0]), abs(dv[1]), 0.5 * abs(dv[2]))
+            rate_miss = abs(dv[2])
+            kicked = miss > self.kick_threshold
             if not kicked and self.estimate_mass:
                 self._update_estimate(z)
+            if not kicked and self.model_tol is not None:
+                # model check: the plans assume thrust that acts at once; a plant whose
+                # one-step prediction error stays large (motor lag, delay) gets the tracker
+                self.pe_ms = 0.95 * self.pe_ms + 0.05 * rate_miss * rate_miss
+                self.pe_count = self.pe_count + 1 if np.sqrt(self.pe_ms) > self.model_tol else 0
+                if self.pe_count >= self.model_patience and not self.fallback:
+                    self.fallback, self.plan = True, None
         iters, solved = 0, False
-        if kicked:
-            self.i_kick = i
+        if self.fallback:
+            u = np.asarray(self.base(z, i), float)
+            self.prev = (z, u)
+            self.info = {"replan": 0.0, "iterations": 0.0, "mass_estimate": self.mass_estimate,
+                         "prediction_error": miss, "rate_error": rate_miss, "fallback": 1.0,
+                         "solve_time": time.perf_counter() - t0}
+            return u
+        if kicked or first:
+            # the start is no kick: there every stage is past its deadline (plain tracking)
+            self.i_kick = i if kicked else i - self.deadline_steps
             iters, solved = self._solve(z, i, None), True
         elif self.plan is not None and self.every and (i - self.plan[0]) % self.every == 0:
             j = i - self.plan[0]
@@ -412,5 +456,6 @@ class RecoveryReplanner:
             u = np.asarray(self.base(z, i), float)
         self.prev = (z, u)
         self.info = {"replan": float(solved), "iterations": float(iters), "mass_estimate": self.mass_estimate,
+                     "prediction_error": miss, "rate_error": rate_miss, "fallback": 0.0,
                      "solve_time": time.perf_counter() - t0}
         return u

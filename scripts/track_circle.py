@@ -9,7 +9,7 @@ scenario's criteria.  ``--compare-naive`` adds the seeds' naive linearization
 are centred on the linearization point) next to the flat one.
 
     .venv/bin/python scripts/track_circle.py [--seed 0] [--mismatch mass=0.8] [--compare-naive] [--quick]
-    .venv/bin/python scripts/track_circle.py --study 20     # kick recovery over 20 seeds, mass study
+    .venv/bin/python scripts/track_circle.py --study 20 [--seed0 20] [--bounds runs/track_circle]  # kick recovery, mass study
     .venv/bin/python scripts/track_circle.py --bound 0,1,2,3,4 --bound-mass 0.8   # physical reference points
 """
 
@@ -24,32 +24,52 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def study(n_seeds: int, out: Path, workers: int = 1):
-    """tvlqr_circle: recovery from kicks over seeds (mass x0.8, x1, x1.2) and RMS over a mass range."""
+def study(n_seeds: int, out: Path, workers: int = 1, seed0: int = 0, calm: bool = True, bounds: Path | None = None):
+    """tvlqr_circle: recovery from kicks over seeds ``seed0 .. seed0 + n_seeds - 1`` (mass x0.8, x1,
+    x1.2) and RMS over a mass range; lists every missed kick (seed, kick index, distance 1 s after
+    it) next to its hold reference point when ``bounds`` holds ``bound_mass<m>.json`` files."""
     from concurrent.futures import ProcessPoolExecutor
 
-    jobs = [(m, s) for m in (1.0, 0.8, 1.2) for s in range(n_seeds)]
+    seeds = range(seed0, seed0 + n_seeds)
+    jobs = [(m, s) for m in (1.0, 0.8, 1.2) for s in seeds]
     masses = [0.5, 0.6, 0.7, 0.8, 1.2, 1.3, 1.4, 1.5, 1.6]
     with ProcessPoolExecutor(workers) as ex:
         kicks = list(ex.map(_kick_run, jobs))
-        calm = list(ex.map(_calm_run, masses))
-    table = {"kicks": [], "calm": []}
+        calm = list(ex.map(_calm_run, masses)) if calm else []
+    table = {"seeds": [seed0, seed0 + n_seeds - 1], "kicks": [], "calm": []}
     for m in (1.0, 0.8, 1.2):
-        rec = np.concatenate([r for mm, r, _ in kicks if mm == m])
-        d1 = np.concatenate([d for mm, _, d in kicks if mm == m])
-        row = {"mass": m, "seeds": n_seeds, "kicks": int(len(rec)),
+        rec = np.concatenate([r for mm, r, _, _ in kicks if mm == m])
+        d1 = np.concatenate([d for mm, _, (d, _), _ in kicks if mm == m])
+        hold = {}
+        if bounds is not None and (bounds / f"bound_mass{m:g}.json").exists():
+            hold = {r["seed"]: r["hold_m"] for r in json.loads((bounds / f"bound_mass{m:g}.json").read_text())}
+        misses = []
+        for (mm, r, (_, d), _), (_, s) in zip(kicks, jobs):
+            if mm != m:
+                continue
+            for k in np.nonzero(r > 1.0)[0]:
+                misses.append({"seed": s, "kick": int(k), "distance_at_next_kick_m": round(float(d[k]), 3),
+                               "previous_missed": bool(k > 0 and r[k - 1] > 1.0),
+                               "hold_bound_m": round(hold[s][k], 3) if s in hold else None})
+        row = {"mass": m, "seeds": n_seeds, "kicks": int(len(rec)), "misses": misses,
+               "runs_fallen_back_to_tracker": int(sum(f for mm, _, _, f in kicks if mm == m)),
                "recovered_within_1s": float(np.mean(rec <= 1.0)),
                "distance_1s_after_kick_median_m": float(np.median(d1)),
                "distance_1s_after_kick_p90_m": float(np.percentile(d1, 90)),
                "distance_1s_after_kick_worst_m": float(np.max(d1))}
         table["kicks"].append(row)
-        print(f"mass x{m}: {row['recovered_within_1s']:.0%} of {row['kicks']} kicks back within 5 cm within 1 s; "
+        print(f"mass x{m}: {row['recovered_within_1s']:.1%} of {row['kicks']} kicks back within 5 cm within 1 s "
+              f"({row['runs_fallen_back_to_tracker']} runs fell back to the plain tracker); "
               f"distance 1 s after a kick median {row['distance_1s_after_kick_median_m']:.3f} m, "
               f"p90 {row['distance_1s_after_kick_p90_m']:.3f} m, worst {row['distance_1s_after_kick_worst_m']:.3f} m")
+        print("  missed (seed-kick: distance when the next kick comes [m], hold bound [m], * = previous kick "
+              "missed too):", " ".join(f"{x['seed']}-{x['kick']}: {x['distance_at_next_kick_m']:.3f}"
+                       + (f" (hold {x['hold_bound_m']:.3f})" if x["hold_bound_m"] is not None else "")
+                       + ("*" if x["previous_missed"] else "") for x in misses) or "none")
     for m, rms, ok in calm:
         table["calm"].append({"mass": m, "position_rms_after_1s_m": rms, "ok": ok})
         print(f"mass x{m}: no disturbance, position RMS after 1 s {rms:.4f} m {'' if ok else '(run failed)'}")
-    (out / "track_circle_study.json").write_text(json.dumps(table, indent=1))
+    (out / f"track_circle_study_seeds{seed0}-{seed0 + n_seeds - 1}.json").write_text(json.dumps(table, indent=1))
     return table
 
 
@@ -111,12 +131,15 @@ def bound_study(seeds, mass):
 
 def _kick_run(job):
     import quadsim
-    from quadsim.metrics import distance_after_kicks
+    from quadsim.metrics import distance_after_kicks, position_error
     from quadsim.scenarios.lqr import recovery_times
 
     m, seed = job
     traj = quadsim.simulate("tvlqr_circle", disturbance=True, mismatch={"mass": m}, seed=seed)
-    return m, recovery_times(traj), distance_after_kicks(traj, 1.0)
+    fallback = bool(np.any(traj.solver.get("fallback", np.zeros(1)) > 0))
+    e = position_error(traj)
+    at_next = np.array([e[min(k + 100, len(e) - 1)] for k in traj.kick_steps])  # the state the next kick hits
+    return m, recovery_times(traj), (distance_after_kicks(traj, 1.0), at_next), fallback
 
 
 def _calm_run(m):
@@ -145,6 +168,10 @@ def main(argv=None):
     ap.add_argument("--study", type=int, default=0, metavar="SEEDS",
                     help="only the kick-recovery and mass study over SEEDS seeds")
     ap.add_argument("--workers", type=int, default=1, help="processes for --study")
+    ap.add_argument("--seed0", type=int, default=0, help="first seed of --study (e.g. 20 to validate on 20..39)")
+    ap.add_argument("--no-calm", action="store_true", help="--study: skip the no-disturbance mass range")
+    ap.add_argument("--bounds", type=Path, default=None,
+                    help="--study: directory with bound_mass<m>.json (from --bound) to list each miss's hold bound")
     ap.add_argument("--bound", type=str, default=None, metavar="SEEDS",
                     help="comma-separated seeds: open-loop optimal reach/hold reference points per kick")
     ap.add_argument("--bound-mass", type=float, default=1.0)
@@ -152,7 +179,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     if a.study:
-        return study(a.study, a.out, a.workers)
+        return study(a.study, a.out, a.workers, a.seed0, calm=not a.no_calm, bounds=a.bounds)
     if a.bound:
         rows = bound_study([int(x) for x in a.bound.split(",")], a.bound_mass)
         (a.out / f"bound_mass{a.bound_mass:g}.json").write_text(json.dumps(rows, indent=1))

@@ -130,6 +130,8 @@ def test_circle_back_within_5cm_within_1s_of_every_kick(circle_runs):
     sc, runs = circle_runs
     rec = np.concatenate([recovery_times(t) for t in runs["kicks"]])
     assert np.all(rec <= 1.0), rec
+    for traj in runs["kicks"]:
+        assert np.all(traj.solver["fallback"] == 0)     # the model check does not fire on the nominal plant
 
 
 def test_replanner_estimates_the_plant_mass_and_stays_in_range_on_the_model_plant():
@@ -148,6 +150,48 @@ def test_replanner_estimates_the_plant_mass_and_stays_in_range_on_the_model_plan
     # A kick (every 1 s) triggers a converged solve; the steps between are warm re-solves.
     kicks = np.asarray(traj.kick_steps)
     assert np.all(traj.solver["replan"][kicks[kicks + 1 < len(traj.controls)] + 1] == 1)
+
+
+def test_replanner_kick_solve_from_several_guesses_keeps_the_cheapest():
+    """Every initial guess of the converged solve after a kick gives a feasible plan; the one kept
+    is the cheapest of them (the multi-start option), and the plan starts at the measured state."""
+    from quadsim.scenarios.lqr import CIRCLE_REPLAN, _tvlqr_controller
+
+    sc = quadsim.scenario("tvlqr_circle")
+    z0 = sc.x0.copy()
+    z0[[1, 3, 5]] += [0.8, -0.6, 0.9]
+    costs = {}
+    for g in RecoveryReplanner.GUESSES:
+        ctrl = _tvlqr_controller(sc, replan=dict(CIRCLE_REPLAN, guesses=(g,), warmup=None, max_iter=40))
+        u = ctrl(z0, 0)
+        _, zs, us, _ = ctrl.plan
+        assert np.all((us >= 0) & (us <= 10)) and np.all(np.isfinite(zs)) and np.allclose(zs[0], z0)
+        assert u.shape == (2,) and np.all((u >= 0) & (u <= 10))
+        costs[g] = _plan_cost(ctrl, 0)
+    multi = _tvlqr_controller(sc, replan=dict(CIRCLE_REPLAN, guesses=RecoveryReplanner.GUESSES, warmup=None,
+                                              max_iter=40))
+    multi(z0, 0)
+    assert _plan_cost(multi, 0) <= min(c for g, c in costs.items() if g != "shifted") * (1 + 1e-9)
+
+
+def _plan_cost(ctrl, i):
+    _, zs, us, _ = ctrl.plan
+    pm = ctrl.p.replace(mass=ctrl.mass_estimate)
+    cost = ctrl._cost(i, ctrl.H, pm, ctrl.Q, ctrl.Q_late, ctrl.deadline_steps, ctrl.P_early, ctrl.P_plan)
+    return float(cost.value(zs, us))
+
+
+def test_replanner_falls_back_to_the_tracker_when_the_thrust_lags():
+    """The plans assume thrust that acts at once.  With a 20 ms motor lag the one-step prediction
+    error stays large and the re-planner hands over to the plain TVLQR tracker (which recovers
+    without diverging); on the nominal plant the check never fires (seeds 0, 1 above)."""
+    sc = quadsim.scenario("tvlqr_circle")
+    ctrl = sc.controller()
+    traj = quadsim.simulate(sc, ctrl, plant="mujoco", disturbance=True, mismatch={"motor_lag": 0.02}, seed=0,
+                            duration=3.0)
+    fb = traj.solver["fallback"]
+    assert fb[-1] == 1 and np.argmax(fb > 0) < 100, np.argmax(fb > 0)
+    assert traj.ok and np.max(quadsim.metrics.distance_after_kicks(traj, 1.0)) <= 0.2
 
 
 def test_pi4_tracks_position_but_cannot_hold_theta():

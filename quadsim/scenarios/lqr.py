@@ -84,7 +84,8 @@ CIRCLE_REPLAN = dict(
     # the converged solve after a kick starts from this better-conditioned problem's optimum
     warmup=dict(Q=(500.0, 5.0, 500.0, 5.0, 2.0, 0.2), Q_late=(5e3, 50.0, 5e3, 50.0, 20.0, 2.0),
                 deadline_steps=80, max_iter=60),
-    model_tol=0.015, model_patience=20,            # one-step prediction check -> plain tracker
+    kick_threshold=0.1,                            # one-step prediction error [m/s] that is a kick
+    model_tol=0.005, model_patience=20,            # RMS rate prediction error [rad/s]: lagging thrust
 )
 
 
