@@ -694,7 +694,7 @@ class KickRecoveryHover:
                  gain: float = 1.0, engage_window: int = 30, kick_threshold: float = 0.25,
                  release=(0.05, 0.1, 0.05, 0.3), torque_weight: float = 3.95, track_Q=None, track_R=None,
                  time_weight=None, release_ratio=None, release_every: int = 10,
-                 engage_distance: float = 0.0, peak_margin: float = -np.inf):
+                 engage_distance: float = 0.0, peak_margin: float = -np.inf, engage_delay: int = 0):
         self.base, self.p = base, p
         self.Q, self.R = np.asarray(Q, float), np.asarray(R, float)
         self.track_Q = self.Q if track_Q is None else np.asarray(track_Q, float)
@@ -709,6 +709,7 @@ class KickRecoveryHover:
         self.release_ratio = None if release_ratio is None else float(release_ratio)
         self.release_every = int(release_every)
         self.engage_distance, self.peak_margin = float(engage_distance), float(peak_margin)
+        self.engage_delay = int(engage_delay)
         self.reset()
 
     def reset(self):
@@ -782,7 +783,8 @@ class KickRecoveryHover:
             if self.plan is not None and not self._gates():
                 self.plan = None
         solved, iters, engaged_now = False, 0, False
-        if self.candidate is not None and i - self.candidate <= self.engage_window and self._gates():
+        if (self.candidate is not None and self.engage_delay <= i - self.candidate <= self.engage_window
+                and self._gates()):
             model, cost = self._model(mhat), self._cost(pm, i)
             zl, ul = self._lqr_rollout(z, i, pm)
             res, K = self._solve(z, ul, self.max_iter, model, cost)

@@ -251,3 +251,16 @@ def test_kick_recovery_supervisor_engages_on_the_light_plant():
     # the kick at step 600 (vy -0.90 m/s, rate kick 0.18 rad/s, below the rate test's 0.2) biased it
     # to 0.585 kg before the vertical kick test (vertical_kick_threshold).
     assert np.all(np.abs(traj.solver["mass_estimate"][100:] - 0.48) < 0.005)
+
+
+def test_kick_recovery_supervisor_keeps_the_x07_corner_seed_25_back():
+    """Mass x0.7 (an envelope corner), seed 25: the LQR(I) + identification ends in the growing
+    oscillation of the light plant (leaves 1 m), the supervised re-plan recovers every kick."""
+    from quadsim.scenarios.lqr import worst_distance_after_kicks
+
+    sc = quadsim.scenario("lqr_hover")
+    plain = quadsim.simulate(sc, plant="mujoco", disturbance=True, mismatch={"mass": 0.7}, seed=25)
+    sup = quadsim.simulate(sc, _supervised(sc), plant="mujoco", disturbance=True, mismatch={"mass": 0.7}, seed=25)
+    assert np.max(np.hypot(plain.states[:, 0], plain.states[:, 2])) > 1.0
+    assert worst_distance_after_kicks(sup, 0.9) <= 0.40
+    assert np.max(np.hypot(sup.states[:, 0], sup.states[:, 2])) < 1.0
