@@ -6,6 +6,7 @@ are drawn as arrows); prints the scenario's criteria and, with the
 disturbance, the distance from the origin 0.9 s after every kick.
 
     .venv/bin/python scripts/lqr_hover.py [--seed 0] [--mismatch mass=1.2] [--quick]
+    .venv/bin/python scripts/lqr_hover.py --mismatch mass=0.7 --seed 25 --recovery   # the supervised re-plan option
 """
 
 from __future__ import annotations
@@ -29,10 +30,15 @@ def main(argv=None):
     ap.add_argument("--plant", default="mujoco", choices=["mujoco", "model"])
     ap.add_argument("--no-record", action="store_true", help="skip the Rerun recordings")
     ap.add_argument("--quick", action="store_true", help="2 s runs, no recording or plots (smoke test)")
+    ap.add_argument("--recovery", action="store_true",
+                    help="with the supervised kick re-plan (HOVER_RECOVERY, controllers.lqr.KickRecoveryHover)")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "lqr_hover")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     sc = quadsim.scenario("lqr_hover")
+    if a.recovery:
+        from quadsim.scenarios.lqr import HOVER_RECOVERY
+        sc.extras["actuator"] = dict(sc.extras["actuator"], recovery=dict(HOVER_RECOVERY))
     results = {}
     for case, dist in (("calm", False), ("kicks", True)):
         stem = a.out / f"lqr_hover_{case}"

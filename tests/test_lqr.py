@@ -170,8 +170,9 @@ def _script(name):
     return mod
 
 
-def test_lqr_hover_script_smoke(tmp_path):
-    res = _script("lqr_hover").main(["--quick", "--out", str(tmp_path)])
+@pytest.mark.parametrize("extra", [[], ["--recovery"]])
+def test_lqr_hover_script_smoke(tmp_path, extra):
+    res = _script("lqr_hover").main(["--quick", "--out", str(tmp_path)] + extra)
     assert res["calm"]["passed"] and res["kicks"]["passed"]
     assert (tmp_path / "lqr_hover_kicks.npz").exists() and (tmp_path / "lqr_hover.json").exists()
 
@@ -180,6 +181,12 @@ def test_sweep_lqr_hover_script_smoke(tmp_path):
     table = _script("sweep_lqr_hover").main(["--quick", "--out", str(tmp_path)])
     assert table[0]["seeds"] == 2 and table[0]["diverged"] == 0 and table[0]["worst_m"] <= 0.40
     assert (tmp_path / "sweep_lqr_hover.csv").exists()
+
+
+def test_sweep_lqr_hover_script_runs_a_chosen_case_with_the_recovery_option(tmp_path):
+    table = _script("sweep_lqr_hover").main(["--cases", "mass=1.2", "--seed-list", "3", "--recovery", "default",
+                                             "--out", str(tmp_path)])
+    assert table[0]["case"] == '{"mass": 1.2}' and table[0]["seeds"] == 1 and table[0]["worst_m"] <= 0.40
 
 
 @pytest.mark.xfail(strict=True, reason="issue 3 target not met with the mass 20 % light: 5 of 100 seeds "
