@@ -175,6 +175,9 @@ class StageConstraint:
         hess: optional ``(z, u, k, mu [M, nc]) -> (Hzz [M, nx, nx], Hzu [M, nx, nu],
             Huu [M, nu, nu])``, second derivatives of ``mu' g``; used in the exact
             Lagrangian Hessian (Gauss-Newton, i.e. left out, when None).
+        screen: with ``SQPOptions.screen``, a hard row farther than this from both of
+            its bounds at the current iterate is left out of that iteration's QP (None:
+            always in); the line search still judges every row.
     """
 
     fun: Callable
@@ -185,6 +188,7 @@ class StageConstraint:
     soft: float | None = None
     name: str = "constraint"
     hess: Callable | None = None
+    screen: float | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "stages", np.atleast_1d(np.asarray(self.stages, dtype=int)))
@@ -194,7 +198,7 @@ class StageConstraint:
             raise ValueError(f"{self.name}: soft penalty must be > 0, got {self.soft}")
 
     @classmethod
-    def linear(cls, Cz, Cu, lo, hi, stages, *, soft=None, name="linear"):
+    def linear(cls, Cz, Cu, lo, hi, stages, *, soft=None, name="linear", screen=None):
         """``lo <= Cz z_k + Cu u_k <= hi``; ``Cz [nc, nx]`` or ``[M, nc, nx]``, ``Cu`` likewise."""
         Cz = np.asarray(Cz, float)
         Cu = np.asarray(Cu, float)
@@ -210,12 +214,12 @@ class StageConstraint:
         def jac(z, u, k):
             return Gz, Gu
 
-        return cls(fun, jac, stages, lo, hi, soft, name)
+        return cls(fun, jac, stages, lo, hi, soft, name, screen=screen)
 
     @classmethod
-    def nonlinear(cls, fun, jac, stages, *, hess=None, soft=None, name="nonlinear"):
+    def nonlinear(cls, fun, jac, stages, *, hess=None, soft=None, name="nonlinear", screen=None):
         """``c(z_k, u_k, k) <= 0``."""
-        return cls(fun, jac, stages, -np.inf, 0.0, soft, name, hess)
+        return cls(fun, jac, stages, -np.inf, 0.0, soft, name, hess, screen)
 
 
 @dataclass(frozen=True)
@@ -294,7 +298,15 @@ class SQPOptions:
         soft_mode: ``"elastic"``: solve each QP with the soft rows hard first and add the
             slacks only when that QP is infeasible or a soft multiplier reaches its
             penalty (same answer; ProxSuite needs ~40x fewer iterations without the
-            slacks, docs/sqp_mpc.md); ``"slack"``: always with the slacks.
+            slacks, docs/sqp_mpc.md); once the hard attempt of a QP failed, the next
+            ``elastic_retry`` QPs of the same shape skip it (an SQP whose soft rows cannot
+            hold for many iterations, like the Chardonnay's first solve, would otherwise pay
+            for a failed attempt at every QP: 28 of its 58 QPs); ``"slack"``: always with
+            the slacks.
+        elastic_retry: QPs that skip the hard attempt after it failed (0: never skip).
+        screen: leave out of each QP the hard rows farther from their bounds than their
+            constraint's ``screen`` margin (a working-set heuristic for warm-started
+            re-solves: smaller QPs; the filter line search still sees every row).
         elastic_max_iter: ProxSuite iterations allowed to the hard-first attempt.
         hessian_min_eig: smallest eigenvalue kept when an exact Hessian is convexified.
         warm_start_duals: pass multiplier guesses to ProxSuite (off: see controllers/qp.py).
@@ -322,6 +334,8 @@ class SQPOptions:
     soft_quadratic: float = 1e-6
     soft_mode: str = "elastic"
     elastic_max_iter: int = 30
+    elastic_retry: int = 8
+    screen: bool = False
     hessian_min_eig: float = 1e-8
     warm_start_duals: bool = False
     backend: str = "condensed"
@@ -479,6 +493,9 @@ class SQP:
         # seconds, and the slack QP answers the same question reliably
         self.qp_hard = DenseQP(eps_abs=o.qp_eps_abs, max_iter=o.elastic_max_iter)
         self.elastic_fallbacks = 0      # QPs that needed the slacks (diagnostics)
+        # QP shapes whose last elastic attempt failed -> QPs of that shape skipped since
+        # (the next SQP iterations of the same problem go straight to the slack QP)
+        self._needs_slacks = {}
 
     # ---- constraint rows -------------------------------------------------------------
     def _layout(self, ocp: OCP):
@@ -506,7 +523,7 @@ class SQP:
 
     def _layout_uncached(self, ocp: OCP):
         N, nx, nu = ocp.N, ocp.nx, ocp.nu
-        stage_list, lo_list, hi_list, rho_list, keys = [], [], [], [], []
+        stage_list, lo_list, hi_list, rho_list, keys, screen_list = [], [], [], [], [], []
         zl, zh = ocp.z_lo[1:], ocp.z_hi[1:]
         kk, ii = np.nonzero(np.isfinite(zl) | np.isfinite(zh))
         sb_stage = kk + 1
@@ -514,6 +531,7 @@ class SQP:
         lo_list.append(zl[kk, ii])
         hi_list.append(zh[kk, ii])
         rho_list.append(np.zeros(len(kk)))
+        screen_list.append(np.full(len(kk), np.inf))
         keys.append(np.stack([np.full(len(kk), -1), sb_stage, ii], axis=1))
         groups = []
         for gi, c in enumerate(ocp.constraints):
@@ -528,6 +546,7 @@ class SQP:
             lo_list.append(lo)
             hi_list.append(hi)
             rho_list.append(np.full(M * nc, 0.0 if c.soft is None else float(c.soft)))
+            screen_list.append(np.full(M * nc, np.inf if c.screen is None else float(c.screen)))
             keys.append(np.stack([np.full(M * nc, gi), st, np.tile(np.arange(nc), M)], axis=1))
             groups.append(nc)
         offsets = np.cumsum([len(kk)] + [len(c.stages) * nc for c, nc in zip(ocp.constraints, groups)])
@@ -544,7 +563,7 @@ class SQP:
             "stages": stages, "lo": lo, "hi": hi, "rho": rho, "soft": soft, "hard": ~soft,
             "soft_up": su, "soft_lo": sl,
             "eq": np.nonzero(~soft & (lo == hi))[0], "ineq": np.nonzero(~soft & (lo != hi))[0], "keys": np.concatenate(keys).astype(int),
-            "u_in_row": stages < N,
+            "u_in_row": stages < N, "screen": np.concatenate(screen_list),
         }
 
     def _rows(self, ocp: OCP, lay, z, u, *, jac: bool):
@@ -649,7 +668,8 @@ class SQP:
             if it == o.max_iter:
                 log.append(IterationLog(**entry, step=0.0, qp_iterations=0, qp_status="", qp_time=0.0))
                 break
-            qpd = self._finish_condensed(ocp, lay, pt, qpd)
+            lq = self._screened(lay, pt) if o.screen and self._backend(ocp) == "condensed" else lay
+            qpd = self._finish_condensed(ocp, lq, pt, qpd)
             qr = self._solve_qp(qpd)
             qp_time += qr.solve_time
             n_qp += 1
@@ -659,7 +679,7 @@ class SQP:
                                         qp_status=qr.status.value, qp_time=qr.solve_time))
                 break
             dz, du = self._step(qpd, qr)
-            new_rows, new_box = self._qp_duals(lay, qpd, qr)
+            new_rows, new_box = self._qp_duals(qpd.get("lay", lay), qpd, qr)
             alpha = 1.0
             if o.line_search and watch is not None:
                 # watchdog phase: the full step must improve on the reference point
@@ -672,20 +692,20 @@ class SQP:
                     # give up the tentative steps: back to the reference point, backtrack there
                     pt, mu_rows, mu_box = watch["pt"], watch["mu_rows"], watch["mu_box"]
                     dz, du, qpd, qr = watch["dz"], watch["du"], watch["qpd"], watch["qr"]
-                    new_rows, new_box = self._qp_duals(lay, qpd, qr)
+                    new_rows, new_box = self._qp_duals(qpd.get("lay", lay), qpd, qr)
                     filt[:] = watch["filt"]
                     watch = None
                     alpha, pt_new, qr_used = self._filter_search(ocp, lay, pt, dz, du, qpd, qr, filt,
                                                                  theta_max, theta_min)
                     if qr_used is not qr:
-                        new_rows, new_box = self._qp_duals(lay, qpd, qr_used)
+                        new_rows, new_box = self._qp_duals(qpd.get("lay", lay), qpd, qr_used)
                     watched_out = True
             elif o.line_search:
                 filt_before = list(filt)
                 alpha, pt_new, qr_used = self._filter_search(ocp, lay, pt, dz, du, qpd, qr, filt,
                                                              theta_max, theta_min)
                 if qr_used is not qr:
-                    new_rows, new_box = self._qp_duals(lay, qpd, qr_used)
+                    new_rows, new_box = self._qp_duals(qpd.get("lay", lay), qpd, qr_used)
                     n_qp += 1
                     qp_time += qr_used.solve_time
                 if alpha < 1.0 and o.watchdog and not watched_out and pt.theta <= theta_min:
@@ -696,7 +716,7 @@ class SQP:
                         watch = {"pt": pt, "mu_rows": mu_rows, "mu_box": mu_box, "dz": dz, "du": du,
                                  "qpd": qpd, "qr": qr, "filt": filt_before}
                         filt[:] = filt_before
-                        new_rows, new_box = self._qp_duals(lay, qpd, qr)
+                        new_rows, new_box = self._qp_duals(qpd.get("lay", lay), qpd, qr)
                         alpha, pt_new = 1.0, trial
                 watched_out = False
             elif it == o.max_iter - 1 and not o.final_kkt:
@@ -717,6 +737,18 @@ class SQP:
                          solve_time=time.perf_counter() - t0, qp_time=qp_time, row_keys=lay["keys"])
 
     # ---- QP --------------------------------------------------------------------------
+    @staticmethod
+    def _screened(lay, pt):
+        """``lay`` without the hard inequality rows farther than their screening margin
+        from both bounds at ``pt`` (StageConstraint.screen)."""
+        hard = lay["ineq"]
+        r = pt.rows[hard]
+        gap = np.minimum(r - lay["lo"][hard], lay["hi"][hard] - r)
+        keep = gap <= lay["screen"][hard]
+        if np.all(keep):
+            return lay
+        return dict(lay, ineq=hard[keep])
+
     def _build_qp(self, ocp, lay, pt: _Point, mu_rows, *, partial: bool = False):
         """Linearize at ``pt`` and build the QP; ``partial``: only what the KKT test needs
         (condensed backend; :meth:`_finish_condensed` completes it)."""
@@ -809,7 +841,7 @@ class SQP:
         s_cur = np.concatenate([np.maximum(pt.rows[su] - hi_r[su], 0.0),
                                 np.maximum(lo_r[sl] - pt.rows[sl], 0.0)])
         qpd = {"backend": "condensed", "H": Hf, "C": C, "lb": lb, "ub": ub, "A": Aeq, "Gam": Gam, "w": w,
-               "Crow": Crow,
+               "Crow": Crow, "lay": lay,
                "gz": gz, "gu": gu, "ns": ns, "rho_s": rho_s, "s_cur": s_cur, "Ak": A, "Bk": B,
                "Q": Q, "S": S, "Gz": Gz, "Gu": Gu}
         lin0 = v + np.einsum("mi,mi->m", Gz, w[st])               # row value at du = 0
@@ -898,7 +930,11 @@ class SQP:
                 self._sparse = SparseQP(eps_abs=o.qp_eps_abs, max_iter=o.qp_max_iter)
             return self._sparse.solve(qpd["H"], qpd["g"], qpd["A"], vec["b"], qpd["C"], vec["l"], vec["u"])
         ns = qpd["ns"]
-        if ns and self.options.soft_mode == "elastic":
+        shape = (len(qpd["lb"]), qpd["C"].shape[0])
+        skips = self._needs_slacks.get(shape, 0)
+        if skips:
+            self._needs_slacks[shape] = (skips + 1) % (self.options.elastic_retry + 1)
+        if ns and self.options.soft_mode == "elastic" and not skips:
             # the soft rows as hard rows first: when that QP is feasible and every soft
             # row's multiplier is below its penalty, its answer (with s = 0) solves the
             # exact-penalty QP too; otherwise solve the QP with the slacks
@@ -913,6 +949,8 @@ class SQP:
                                 iterations=qr.iterations, solve_time=qr.solve_time,
                                 primal_residual=qr.primal_residual, dual_residual=qr.dual_residual)
             self.elastic_fallbacks += 1
+            if self.options.elastic_retry:
+                self._needs_slacks[shape] = 1
         return self.qp.solve(qpd["H"], vec["g"], qpd["C"], vec["l"], vec["u"], qpd["lb"], qpd["ub"],
                              A=qpd["A"], b=vec["b"])
 
@@ -978,7 +1016,7 @@ class SQP:
             w = free_response(A, c_soc, pt.e0)
             lin0 = v_soc + np.einsum("mi,mi->m", qpd["Gz"], w[st])
             g = condensed_gradient(qpd["Gam"], w, qpd["Q"], qpd["gz"], qpd["gu"], qpd["S"])
-            vec = self._qp_vectors(lay, qpd, g, lin0)
+            vec = self._qp_vectors(qpd.get("lay", lay), qpd, g, lin0)
         qr = self._solve_qp(qpd, vec)
         if not qr.ok:
             return None

@@ -137,6 +137,52 @@ def test_soft_constraint_is_an_exact_penalty_and_never_infeasible():
         assert np.min(res.z[-5:, 0]) < 1e-6
 
 
+def test_elastic_retry_skips_failed_hard_attempts_with_the_same_answer():
+    """The soft floor above cannot hold: after its first failed hard attempt the next QPs
+    go straight to the slack QP (fewer QPs) and the SQP ends at the same point."""
+    N = 20
+    A, B, f, jac = _double_integrator(N)
+    cost = QuadraticCost(Q=np.tile([1.0, 0.1], (N + 1, 1)), zref=np.tile([-1.0, 0.0], (N + 1, 1)),
+                         R=np.full((N, 1), 0.01), uref=np.zeros((N, 1)))
+    floor = StageConstraint.linear([[1.0, 0.0]], [[0.0]], 0.0, np.inf, np.arange(1, N + 1), soft=100.0)
+    ocp = OCP(f, jac, cost, x0=[-0.05, -0.5], u_lo=-5.0, u_hi=5.0, constraints=(floor,))
+    opts = SQPOptions(tol_stationarity=1e-8, tol_feasibility=1e-8, tol_complementarity=1e-8, qp_eps_abs=1e-11)
+    every, retry = SQP(opts, elastic_retry=0), SQP(opts)
+    for _ in range(3):                                     # e.g. three MPC re-solves of one shape
+        r0, r1 = every.solve(ocp), retry.solve(ocp)
+        assert r0.status is SQPStatus.CONVERGED and r1.status is SQPStatus.CONVERGED
+        np.testing.assert_allclose(r1.z, r0.z, atol=1e-7)
+        np.testing.assert_allclose(r1.u, r0.u, atol=1e-7)
+    assert every.elastic_fallbacks == 3                    # each re-solve tried the hard rows and failed
+    assert retry.elastic_fallbacks == 1                    # only the first one did
+
+
+def test_screening_keeps_the_solution_and_drops_only_far_rows():
+    """Rows far from their bounds may be left out of the QPs (a working set): the converged
+    point is the same as with every row, and exactly the rows within the margin are kept."""
+    N = 40
+    A, B, f, jac = _double_integrator(N)
+    cost = QuadraticCost(Q=np.tile([10.0, 0.1], (N + 1, 1)), zref=np.tile([2.0, 0.0], (N + 1, 1)),
+                         R=np.full((N, 1), 0.01), uref=np.zeros((N, 1)))
+    speed = StageConstraint.linear([[0.0, 1.0]], [[0.0]], -0.3, 0.3, np.arange(1, N + 1), screen=0.1)
+    far = StageConstraint.linear([[1.0, 0.0]], [[0.0]], -50.0, 50.0, np.arange(1, N + 1), screen=1.0)
+    ocp = OCP(f, jac, cost, x0=[0.0, 0.0], u_lo=-2.0, u_hi=2.0, constraints=(speed, far))
+    full = SQP(TIGHT).solve(ocp)
+    sqp = SQP(TIGHT, screen=True)
+    res = sqp.solve(ocp)
+    assert full.status is SQPStatus.CONVERGED and res.status is SQPStatus.CONVERGED, res.log[-1]
+    np.testing.assert_allclose(res.z, full.z, atol=1e-7)
+    assert np.max(np.abs(res.z[1:, 1])) > 0.3 - 1e-6 and np.all(np.abs(res.z[1:, 1]) <= 0.3 + 1e-8)
+    lay = sqp._layout(ocp)
+    pt = sqp._point(ocp, lay, res.z, res.u)
+    kept = sqp._screened(lay, pt)["ineq"]
+    group = lay["keys"][:, 0]
+    assert not np.any(group[kept] == 1)                   # |x| <= 50 is far everywhere: never in the QP
+    near = np.nonzero((group == 0) & (0.3 - np.abs(pt.rows) <= 0.1))[0]
+    assert len(near) > 0
+    np.testing.assert_array_equal(np.sort(kept), near)   # exactly the speed rows within 0.1 of a bound
+
+
 def test_warm_start_from_the_shifted_solution():
     """Re-solving one stage later from the shifted solution converges in few iterations."""
     N = 30
