@@ -146,6 +146,15 @@ class NLMPCOptions:
         model_change_iterations: SQP iterations of a re-solve right after the model's cup
             mass moved by more than 0.2 %.
         model_change_proximal: the proximal weight of that re-solve.
+        first_coarse, first_coarse_iterations: coarse-to-fine first solve (see ``_coarse_guess``).
+        first_lm: ``(rho0, floor, down, up)``: the first solve as a Levenberg-Marquardt
+            schedule on the proximal weight (``_plan_lm``) instead of Gauss-Newton phases:
+            about 2.5x faster (heavily damped QPs need 40 instead of 160 ProxSuite
+            iterations), but its plans keep 0.2-0.3 points less (docs/chardonnay.md).
+        step_screen: screening margins ``(tilt [rad], thrust [N], rod force [N])`` of the
+            later steps' re-solves: rows farther than that from their bounds at the
+            shifted plan are left out of that step's QP (``SQPOptions.screen``; the line
+            search still checks every row); None: every row in every QP.
     """
 
     method: str = "rk4"
@@ -179,6 +188,8 @@ class NLMPCOptions:
     model_change_proximal: float = 0.0
     first_coarse: int = 1
     first_coarse_iterations: int = 30
+    first_lm: tuple | None = None
+    step_screen: tuple | None = (0.1, 5.0, 3.0)
 
 
 class _RobustDenseQP(DenseQP):
@@ -193,6 +204,30 @@ class _RobustDenseQP(DenseQP):
         qp.settings.eps_primal_inf = 1e-9
         qp.settings.eps_dual_inf = 1e-9
         return qp
+
+
+_KERNELS_READY = False
+
+
+def warm_up_kernels() -> None:
+    """Load the optional numba kernels (Riccati pass, condensing) once per process.
+
+    Their first call loads them from numba's cache (0.4-0.8 s measured): that is
+    set-up, done when the controller is built, not inside its first solve.
+    """
+    global _KERNELS_READY
+    if _KERNELS_READY:
+        return
+    from .qp import condense, condensed_cost
+
+    A = np.broadcast_to(np.eye(NXA), (2, NXA, NXA)).copy()
+    B = np.ones((2, NXA, NUA))
+    backward_pass(A, B, np.broadcast_to(np.eye(NXA), (2, NXA, NXA)), np.zeros((2, NXA)),
+                  np.broadcast_to(np.eye(NUA), (2, NUA, NUA)), np.zeros((2, NUA)), np.eye(NXA), np.zeros(NXA))
+    Gam, w = condense(A, B, np.zeros((2, NXA)), np.zeros(NXA))
+    condensed_cost(Gam, w, np.ones((3, NXA)), np.zeros((3, NXA)), np.ones((2, NUA)), np.zeros((2, NUA)),
+                   A=A, B=B)
+    _KERNELS_READY = True
 
 
 def hover_initial_guess(p: ChardonnayParams, steps: int, target) -> tuple[np.ndarray, np.ndarray]:
@@ -245,6 +280,8 @@ class ChardonnayNLMPC:
         self._history = []   # measured transitions (x_k, u_k, x_{k+1}) for the cup-mass fit
         self._last = None    # (i, x, u) of the last call
         self.mass_estimates = []
+        self._best_score = np.inf   # largest flown tilt of the best iterate of the last chunked solve
+        warm_up_kernels()
 
     # ---- the optimal control problem ---------------------------------------------------
     def _gains(self, xr, ur, prestabilize=None):
@@ -303,8 +340,9 @@ class ChardonnayNLMPC:
         tilt[0, ch.TH] = tilt[0, ch.GA] = 1.0
         tilt[1, ch.TH] = tilt[1, ch.GA] = -1.0
         tilt[:, S] = -1.0
+        scr = o.step_screen or (None, None, None)
         cons.append(StageConstraint.linear(tilt, np.zeros((2, NUA)), -np.inf, 0.0,
-                                           np.arange(1, N + 1), name="tilt epigraph"))
+                                           np.arange(1, N + 1), name="tilt epigraph", screen=scr[0]))
         u_lo = np.tile([-np.inf, -np.inf, 0.0], (N, 1))
         u_hi = np.tile([np.inf, np.inf, np.pi / 2], (N, 1))
         if o.prestabilize if prestabilize is None else prestabilize:
@@ -313,7 +351,7 @@ class ChardonnayNLMPC:
             Cu = np.zeros((N, 2, NUA))
             Cu[:, 0, 0] = Cu[:, 1, 1] = 1.0
             cons.append(StageConstraint.linear(Kz, Cu, p.u_min - off, p.u_max - off, np.arange(N),
-                                               name="thrust"))
+                                               name="thrust", screen=scr[1]))
         else:  # u = off + v: a plain box on v
             u_lo[:, :ch.NU] = p.u_min - off
             u_hi[:, :ch.NU] = p.u_max - off
@@ -372,10 +410,11 @@ class ChardonnayNLMPC:
             Gu[:, 1, :ch.NU] = g1u
             return Gz, Gu
 
-        return StageConstraint.nonlinear(fun, jac, np.arange(N), name="rod compression")
+        scr = o.step_screen or (None, None, None)
+        return StageConstraint.nonlinear(fun, jac, np.arange(N), name="rod compression", screen=scr[2])
 
     def _solve(self, x0, xr, ur, sigma, max_iter, soft_terminal=False, proximal=None, radius=np.inf,
-               eps=None, prestabilize=None, chunk=None):
+               eps=None, prestabilize=None, chunk=None, screen=False):
         """Build the OCP around the warm start and run the SQP.
 
         With ``chunk``, the SQP runs ``chunk`` iterations at a time (warm-started
@@ -399,6 +438,7 @@ class ChardonnayNLMPC:
         eps = self.options.qp_eps_abs if eps is None else eps
         self.sqp.options = SQPOptions(max_iter=max_iter if chunk is None else chunk, qp_eps_abs=eps,
                                       final_kkt=False, backend=self.options.backend,
+                                      screen=screen and self.options.step_screen is not None,
                                       **self.options.sqp_extra)
         self.sqp.qp.eps_abs = eps
         if chunk is None:
@@ -419,6 +459,7 @@ class ChardonnayNLMPC:
                 best, best_score = (res, xs, us, res.u[:, ch.NU].copy()), score
             z, v, duals = res.z, res.u, res.duals
         self.first_iterations_done += done
+        self._best_score = best_score
         if best is None:
             u = thrust(res.z[:-1], res.u, np.arange(N))
             return res, res.z[:, :ch.NX].copy(), np.clip(u, self.p.u_min, self.p.u_max), res.u[:, ch.NU].copy()
@@ -494,6 +535,8 @@ class ChardonnayNLMPC:
             xr = ch.rollout(x0, ur, self.p, o.method)
             sigma = np.zeros(self.steps)
         self._past_tilt = abs(float(ch.cup_tilt(x0)))
+        if o.first_lm is not None:
+            return self._plan_lm(x0, xr, ur, sigma)
         per = max(1, o.first_iterations // o.first_relinearize)
         self.first_solve = []
         self.first_iterations_done = 0
@@ -515,6 +558,55 @@ class ChardonnayNLMPC:
             xr, ur, sigma = xs, us, sig
         self._x_ref, self._u_ref, self._sigma = xr, ur, sigma
         self.plan, self.plan_controls = xr.copy(), ur.copy()
+        return self.plan
+
+    def _plan_lm(self, x0, xr, ur, sigma):
+        """First solve with a Levenberg-Marquardt schedule on the proximal weight.
+
+        Chunks of ``first_chunk`` SQP iterations, each from the current plan with
+        the stabilising gains re-linearized along it.  A chunk's plan is accepted
+        when its controls, flown on the model through the stabilising law, reach
+        the target (as in :meth:`_solve`) with a smaller largest tilt than the
+        best so far; then the weight shrinks (``down``, not below ``floor``),
+        otherwise the weight grows (``up``, once some plan has reached the
+        target) and the next chunk continues from this chunk's iterate
+        (reverting to the best plan was measured to repeat the same jump).  The
+        best plan is the result.
+        Undamped Gauss-Newton steps on this min-max problem jump between QP
+        vertices (the iterates lose the target); a heavy weight makes every QP
+        cheap (40 instead of 160 ProxSuite iterations) but the progress slow.
+        """
+        o = self.options
+        rho, floor, down, up = o.first_lm
+        chunk = o.first_chunk or 3
+        cur = best = (xr, ur, sigma)
+        best_score = np.inf
+        self.first_solve = []
+        self.first_iterations_done = 0
+        self.first_lm_log = []
+        done = 0
+        while done < o.first_iterations:
+            n = min(chunk, o.first_iterations - done)
+            res, xs, us, sig = self._solve(x0, *cur, n, soft_terminal=True, proximal=rho, chunk=n)
+            self.first_solve.append(res)
+            done += n
+            if res.status in (SQPStatus.QP_FAILED, SQPStatus.INFEASIBLE):
+                rho *= up
+                continue
+            score = self._best_score
+            self.first_lm_log.append((rho, score))
+            if score < best_score:
+                best, best_score = (xs, us, sig), score
+                cur = best
+                rho = max(rho * down, floor)
+            else:
+                # keep going from the chunk's own iterate, more damped: reverting to the
+                # best plan repeats the same jump
+                cur = (xs, us, sig)
+                if np.isfinite(best_score):
+                    rho *= up
+        self._x_ref, self._u_ref, self._sigma = best if np.isfinite(best_score) else cur
+        self.plan, self.plan_controls = self._x_ref.copy(), self._u_ref.copy()
         return self.plan
 
     # ---- the controller --------------------------------------------------------------------
@@ -584,6 +676,10 @@ class ChardonnayNLMPC:
             iters = max(self.options.iterations, self.options.model_change_iterations if boost else 0)
             res, xs, us, sg = self._solve(z, xr, ur, sig, iters,
                                           eps=self.options.step_qp_eps_abs,
+                                          # screening suits the damped one-iteration repair; the
+                                          # undamped re-optimisation after a model change moves
+                                          # the plan too far (cup x1.1: 73.8 % kept with it)
+                                          screen=not boost,
                                           prestabilize=self.options.step_prestabilize,
                                           proximal=(self.options.model_change_proximal if boost
                                                     else self.options.step_proximal)

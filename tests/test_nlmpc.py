@@ -115,3 +115,21 @@ def test_coarse_to_fine_warm_start_holds_the_coarse_solve():
     assert np.all(sigma >= 0.0) and np.all(ur >= p.u_min) and np.all(ur <= p.u_max)
     np.testing.assert_allclose(xr[1::2], 0.5 * (xr[0:-1:2] + xr[2::2]), atol=1e-12)
     assert not np.allclose(ur, ch.hover_control(p))  # it moved away from hover
+
+
+def test_levenberg_marquardt_first_solve_returns_a_plan_that_reaches_the_target():
+    """``first_lm``: the returned plan is the best chunk that, flown on the model through its
+    stabilising law, reaches the target; the weight shrank after each improvement."""
+    o = NLMPCOptions(first_lm=(1e-3, 1e-7, 0.1, 3.0), first_iterations=15, cache_first_plan=False)
+    ctrl = ChardonnayNLMPC(P, steps=100, target=TARGET, options=o)
+    plan = ctrl.plan_from(np.zeros(ch.NX))
+    scores = [s for _, s in ctrl.first_lm_log]
+    assert np.isfinite(min(scores)), ctrl.first_lm_log
+    xs = ch.rollout(np.zeros(ch.NX), ctrl._u_ref, P, "rk4")   # the plan's thrusts, open loop
+    np.testing.assert_allclose(xs, plan, atol=1e-9)          # the plan is the flown trajectory
+    err = np.abs(plan[-1] - TARGET)
+    assert np.all(err[[ch.RN, ch.RD, ch.VN, ch.VD, ch.TH, ch.GA]] <= 0.02)
+    assert np.max(np.abs(ch.cup_tilt(plan))) == pytest.approx(min(scores), abs=1e-12)
+    rhos = [r for r, _ in ctrl.first_lm_log]
+    improved = [i for i in range(1, len(scores)) if scores[i] < min(scores[:i])]
+    assert all(rhos[i + 1] < rhos[i] for i in improved if i + 1 < len(rhos))
