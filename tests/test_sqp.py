@@ -115,9 +115,8 @@ def test_constrained_kkt_and_bounds():
     np.testing.assert_allclose(res.z[1:], f(res.z[:-1], res.u, None), atol=1e-10)
 
 
-def test_soft_constraint_is_an_exact_penalty_and_never_infeasible():
-    """A soft lower bound that cannot hold (x0 below it): the QPs stay feasible, the
-    violation is the least the dynamics allow; a bound that can hold is met exactly."""
+def _soft_floor_problem():
+    """A double integrator below a soft floor ``x >= 0`` that cannot hold at first."""
     N = 20
     A, B, f, jac = _double_integrator(N)
     cost = QuadraticCost(Q=np.tile([1.0, 0.1], (N + 1, 1)), zref=np.tile([-1.0, 0.0], (N + 1, 1)),
@@ -126,6 +125,13 @@ def test_soft_constraint_is_an_exact_penalty_and_never_infeasible():
     ocp = OCP(f, jac, cost, x0=[-0.05, -0.5], u_lo=-5.0, u_hi=5.0, constraints=(floor,))
     # multipliers of size rho = 100: KKT tolerances 1e-8 (relative 1e-10)
     opts = SQPOptions(tol_stationarity=1e-8, tol_feasibility=1e-8, tol_complementarity=1e-8, qp_eps_abs=1e-11)
+    return ocp, f, opts
+
+
+def test_soft_constraint_is_an_exact_penalty_and_never_infeasible():
+    """A soft lower bound that cannot hold (x0 below it): the QPs stay feasible, the
+    violation is the least the dynamics allow; a bound that can hold is met exactly."""
+    ocp, f, opts = _soft_floor_problem()
     for mode in ("elastic", "slack"):
         res = SQP(opts, soft_mode=mode).solve(ocp)
         assert res.status is SQPStatus.CONVERGED, (mode, res.log[-1])
@@ -140,13 +146,7 @@ def test_soft_constraint_is_an_exact_penalty_and_never_infeasible():
 def test_elastic_retry_skips_failed_hard_attempts_with_the_same_answer():
     """The soft floor above cannot hold: after its first failed hard attempt the next QPs
     go straight to the slack QP (fewer QPs) and the SQP ends at the same point."""
-    N = 20
-    A, B, f, jac = _double_integrator(N)
-    cost = QuadraticCost(Q=np.tile([1.0, 0.1], (N + 1, 1)), zref=np.tile([-1.0, 0.0], (N + 1, 1)),
-                         R=np.full((N, 1), 0.01), uref=np.zeros((N, 1)))
-    floor = StageConstraint.linear([[1.0, 0.0]], [[0.0]], 0.0, np.inf, np.arange(1, N + 1), soft=100.0)
-    ocp = OCP(f, jac, cost, x0=[-0.05, -0.5], u_lo=-5.0, u_hi=5.0, constraints=(floor,))
-    opts = SQPOptions(tol_stationarity=1e-8, tol_feasibility=1e-8, tol_complementarity=1e-8, qp_eps_abs=1e-11)
+    ocp, _, opts = _soft_floor_problem()
     every, retry = SQP(opts, elastic_retry=0), SQP(opts)
     for _ in range(3):                                     # e.g. three MPC re-solves of one shape
         r0, r1 = every.solve(ocp), retry.solve(ocp)
