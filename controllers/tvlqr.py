@@ -232,6 +232,9 @@ class RecoveryReplanner:
       squares (factor ``forget``, kick steps excluded),
       ``bhat = sum T n.(dv/dt + g e_y) / sum T^2``; the planning model uses
       ``mhat = 1/bhat`` (clipped to [0.5, 2] x the model's) and its hover thrust;
+      when ``mhat`` has moved by more than ``resolve_mass`` (relative) since the
+      last converged solve, the converged solve is repeated (same deadline):
+      the first kick arrives before the estimate has converged;
     * *model check* (``model_tol`` [rad/s], None = off): the exponentially
       weighted RMS (factor 0.95) of the one-step prediction error of the rate,
       ``omega+ = omega + dt r (u1 - u2) / I`` (mass-free: exact on the model
@@ -264,7 +267,8 @@ class RecoveryReplanner:
                  deadline_steps: int = 80, deadline_factor: float = 10.0, Q_late=None,
                  kick_threshold: float = 0.25, forget: float = 0.98, torque_weight: float = 3.95,
                  estimate_mass: bool = True, method: str = "euler", guesses=("reference",),
-                 rtol: float = 1e-3, warmup=None, model_tol: float | None = None, model_patience: int = 20):
+                 rtol: float = 1e-3, warmup=None, model_tol: float | None = None, model_patience: int = 20,
+                 resolve_mass: float = np.inf):
         from .ilqr import PlanarModel
 
         self.base, self.p = base, params
@@ -283,6 +287,7 @@ class RecoveryReplanner:
         self.torque_weight, self.estimate_mass = torque_weight, estimate_mass
         self.method, self.rtol = method, float(rtol)
         self.model_tol, self.model_patience = model_tol, int(model_patience)
+        self.resolve_mass = float(resolve_mass)
         unknown = set(guesses) - set(self.GUESSES)
         if not guesses or unknown:
             raise ValueError(f"RecoveryReplanner: guesses must be among {self.GUESSES}, got {guesses}")
@@ -309,6 +314,7 @@ class RecoveryReplanner:
         self.b_num = self.b_den = 0.0
         self.mass_estimate = self.p.mass
         self.pe_ms, self.pe_count, self.fallback = 0.0, 0, False
+        self.m_plan = self.p.mass      # the mass of the last converged solve
         self.info = {"replan": 0.0, "iterations": 0.0, "mass_estimate": self.p.mass, "prediction_error": 0.0,
                      "rate_error": 0.0, "fallback": 0.0, "solve_time": 0.0}
         if hasattr(self.base, "reset"):
@@ -436,9 +442,13 @@ class RecoveryReplanner:
                          "prediction_error": miss, "rate_error": rate_miss, "fallback": 1.0,
                          "solve_time": time.perf_counter() - t0}
             return u
-        if kicked or first:
-            # the start is no kick: there every stage is past its deadline (plain tracking)
-            self.i_kick = i if kicked else i - self.deadline_steps
+        stale = abs(self.mass_estimate - self.m_plan) > self.resolve_mass * self.m_plan
+        if kicked or first or stale:
+            # the start is no kick: there every stage is past its deadline (plain tracking);
+            # a mass estimate that moved since the last converged solve re-solves it (same deadline)
+            if kicked or first:
+                self.i_kick = i if kicked else i - self.deadline_steps
+            self.m_plan = self.mass_estimate
             iters, solved = self._solve(z, i, None), True
         elif self.plan is not None and self.every and (i - self.plan[0]) % self.every == 0:
             j = i - self.plan[0]

@@ -10,6 +10,7 @@ are centred on the linearization point) next to the flat one.
 
     .venv/bin/python scripts/track_circle.py [--seed 0] [--mismatch mass=0.8] [--compare-naive] [--quick]
     .venv/bin/python scripts/track_circle.py --study 20 [--seed0 20] [--bounds runs/track_circle]  # kick recovery, mass study
+    .venv/bin/python scripts/track_circle.py --study 5 --mismatch delay=1   # the same at mass x1 with an actuator mismatch
     .venv/bin/python scripts/track_circle.py --bound 0,1,2,3,4 --bound-mass 0.8   # physical reference points
 """
 
@@ -24,27 +25,28 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def study(n_seeds: int, out: Path, workers: int = 1, seed0: int = 0, calm: bool = True, bounds: Path | None = None):
+def study(n_seeds: int, out: Path, workers: int = 1, seed0: int = 0, calm: bool = True, bounds: Path | None = None,
+          extra: dict | None = None, masses_kick=(1.0, 0.8, 1.2)):
     """tvlqr_circle: recovery from kicks over seeds ``seed0 .. seed0 + n_seeds - 1`` (mass x0.8, x1,
     x1.2) and RMS over a mass range; lists every missed kick (seed, kick index, distance 1 s after
     it) next to its hold reference point when ``bounds`` holds ``bound_mass<m>.json`` files."""
     from concurrent.futures import ProcessPoolExecutor
 
     seeds = range(seed0, seed0 + n_seeds)
-    jobs = [(m, s) for m in (1.0, 0.8, 1.2) for s in seeds]
+    jobs = [(m, s, extra or {}) for m in masses_kick for s in seeds]
     masses = [0.5, 0.6, 0.7, 0.8, 1.2, 1.3, 1.4, 1.5, 1.6]
     with ProcessPoolExecutor(workers) as ex:
         kicks = list(ex.map(_kick_run, jobs))
         calm = list(ex.map(_calm_run, masses)) if calm else []
-    table = {"seeds": [seed0, seed0 + n_seeds - 1], "kicks": [], "calm": []}
-    for m in (1.0, 0.8, 1.2):
+    table = {"seeds": [seed0, seed0 + n_seeds - 1], "mismatch": extra or {}, "kicks": [], "calm": []}
+    for m in masses_kick:
         rec = np.concatenate([r for mm, r, _, _ in kicks if mm == m])
         d1 = np.concatenate([d for mm, _, (d, _), _ in kicks if mm == m])
         hold = {}
         if bounds is not None and (bounds / f"bound_mass{m:g}.json").exists():
             hold = {r["seed"]: r["hold_m"] for r in json.loads((bounds / f"bound_mass{m:g}.json").read_text())}
         misses = []
-        for (mm, r, (_, d), _), (_, s) in zip(kicks, jobs):
+        for (mm, r, (_, d), _), (_, s, _) in zip(kicks, jobs):
             if mm != m:
                 continue
             for k in np.nonzero(r > 1.0)[0]:
@@ -52,14 +54,16 @@ def study(n_seeds: int, out: Path, workers: int = 1, seed0: int = 0, calm: bool 
                                "previous_missed": bool(k > 0 and r[k - 1] > 1.0),
                                "hold_bound_m": round(hold[s][k], 3) if s in hold else None})
         row = {"mass": m, "seeds": n_seeds, "kicks": int(len(rec)), "misses": misses,
-               "runs_fallen_back_to_tracker": int(sum(f for mm, _, _, f in kicks if mm == m)),
+               "max_distance_m": float(max(md for mm, _, _, (_, md) in kicks if mm == m)),
+               "runs_fallen_back_to_tracker": int(sum(f for mm, _, _, (f, _) in kicks if mm == m)),
                "recovered_within_1s": float(np.mean(rec <= 1.0)),
                "distance_1s_after_kick_median_m": float(np.median(d1)),
                "distance_1s_after_kick_p90_m": float(np.percentile(d1, 90)),
                "distance_1s_after_kick_worst_m": float(np.max(d1))}
         table["kicks"].append(row)
         print(f"mass x{m}: {row['recovered_within_1s']:.1%} of {row['kicks']} kicks back within 5 cm within 1 s "
-              f"({row['runs_fallen_back_to_tracker']} runs fell back to the plain tracker); "
+              f"({row['runs_fallen_back_to_tracker']} runs fell back to the plain tracker, largest error "
+              f"{row['max_distance_m']:.3f} m); "
               f"distance 1 s after a kick median {row['distance_1s_after_kick_median_m']:.3f} m, "
               f"p90 {row['distance_1s_after_kick_p90_m']:.3f} m, worst {row['distance_1s_after_kick_worst_m']:.3f} m")
         print("  missed (seed-kick: distance when the next kick comes [m], hold bound [m], * = previous kick "
@@ -69,7 +73,8 @@ def study(n_seeds: int, out: Path, workers: int = 1, seed0: int = 0, calm: bool 
     for m, rms, ok in calm:
         table["calm"].append({"mass": m, "position_rms_after_1s_m": rms, "ok": ok})
         print(f"mass x{m}: no disturbance, position RMS after 1 s {rms:.4f} m {'' if ok else '(run failed)'}")
-    (out / f"track_circle_study_seeds{seed0}-{seed0 + n_seeds - 1}.json").write_text(json.dumps(table, indent=1))
+    tag = "".join(f"_{k}{v:g}" for k, v in (extra or {}).items())
+    (out / f"track_circle_study_seeds{seed0}-{seed0 + n_seeds - 1}{tag}.json").write_text(json.dumps(table, indent=1))
     return table
 
 
@@ -134,12 +139,12 @@ def _kick_run(job):
     from quadsim.metrics import distance_after_kicks, position_error
     from quadsim.scenarios.lqr import recovery_times
 
-    m, seed = job
-    traj = quadsim.simulate("tvlqr_circle", disturbance=True, mismatch={"mass": m}, seed=seed)
+    m, seed, extra = job
+    traj = quadsim.simulate("tvlqr_circle", disturbance=True, mismatch={"mass": m, **extra}, seed=seed)
     fallback = bool(np.any(traj.solver.get("fallback", np.zeros(1)) > 0))
     e = position_error(traj)
     at_next = np.array([e[min(k + 100, len(e) - 1)] for k in traj.kick_steps])  # the state the next kick hits
-    return m, recovery_times(traj), (distance_after_kicks(traj, 1.0), at_next), fallback
+    return m, recovery_times(traj), (distance_after_kicks(traj, 1.0), at_next), (fallback, float(np.max(e)))
 
 
 def _calm_run(m):
@@ -179,7 +184,11 @@ def main(argv=None):
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     if a.study:
-        return study(a.study, a.out, a.workers, a.seed0, calm=not a.no_calm, bounds=a.bounds)
+        extra = {k: (int(v) if k == "delay" else float(v)) for k, v in (kv.split("=") for kv in a.mismatch)}
+        if "mass" in extra:
+            raise SystemExit("--study runs the masses x1, x0.8, x1.2 itself; --mismatch adds the rest")
+        return study(a.study, a.out, a.workers, a.seed0, calm=not a.no_calm and not extra, bounds=a.bounds,
+                     extra=extra, masses_kick=(1.0,) if extra else (1.0, 0.8, 1.2))
     if a.bound:
         rows = bound_study([int(x) for x in a.bound.split(",")], a.bound_mass)
         (a.out / f"bound_mass{a.bound_mass:g}.json").write_text(json.dumps(rows, indent=1))
