@@ -12,7 +12,7 @@ on a 2-core machine shared with other jobs, multi-threaded BLAS on these
 100 x 300 products was measured 2-5x slower than one thread.
 
     .venv/bin/python scripts/bench_nlmpc.py [--scenario chardonnay chardonnay_seated]
-        [--repeat 3] [--plant mujoco] [--first-lm] [--out runs/bench_nlmpc]
+        [--repeat 3] [--plant mujoco] [--first-lm] [--options JSON] [--out runs/bench_nlmpc]
 
 Wall times are the targets; the CPU-time columns (``time.process_time`` of each
 controller call) say what the solve costs when other jobs share the cores.
@@ -74,6 +74,8 @@ def main(argv=None) -> None:
     ap.add_argument("--quick", action="store_true", help="smoke test: a 3-iteration first solve")
     ap.add_argument("--first-lm", action="store_true",
                     help="the Levenberg-Marquardt first solve (NLMPCOptions.first_lm): faster, keeps less")
+    ap.add_argument("--options", type=json.loads, default={},
+                    help='further NLMPCOptions as JSON, e.g. \'{"qp_eps_abs": 1e-5, "first_iterations": 24}\'')
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_nlmpc")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -87,7 +89,7 @@ def main(argv=None) -> None:
         for r in range(args.repeat):
             dur = None if args.steps is None else args.steps * sc.params.dt
             clear_plan_cache()  # time the first solve itself, not the in-process plan cache
-            kw = {"first_iterations": 3} if args.quick else {}
+            kw = dict(args.options, **({"first_iterations": 3} if args.quick else {}))
             if args.first_lm:
                 kw.update(first_lm=(1e-3, 1e-7, 0.1, 3.0), first_coarse=1,
                           first_iterations=kw.get("first_iterations", 30))
