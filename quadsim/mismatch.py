@@ -6,6 +6,11 @@ the model's value (``mass=1.2`` is a plant 20 % heavier than the model);
 of control steps; ``noise`` the standard deviation of Gaussian noise added to
 every measured state component (in the state's own units).  ``cup_mass`` and
 ``wind_n``/``wind_d`` [m/s] apply to the Flying Chardonnay only.
+``slosh_zeta`` (Chardonnay, MuJoCo plant only; default ``None`` = off) adds
+the liquid's first slosh mode to the plant as a damped pendulum with that
+damping ratio (:mod:`quadsim.chardonnay_plant`); while it is ``None`` it is
+left out of :meth:`Mismatch.as_dict`, so saved runs and sweep keys are
+unchanged.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ class Mismatch:
     cup_mass: float = 1.0
     wind_n: float = 0.0
     wind_d: float = 0.0
+    slosh_zeta: float | None = None
 
     def __post_init__(self):
         for name in ("mass", "inertia", "arm", "thrust_gain", "cup_mass"):
@@ -44,6 +50,10 @@ class Mismatch:
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"Mismatch.{name} must be finite, got {v!r}")
+        z = self.slosh_zeta
+        if z is not None and (isinstance(z, bool) or not isinstance(z, (int, float))
+                              or not math.isfinite(z) or z < 0):
+            raise ValueError(f"Mismatch.slosh_zeta must be None (off) or a damping ratio >= 0, got {z!r}")
         if isinstance(self.delay, bool) or not isinstance(self.delay, int) or self.delay < 0:
             raise ValueError(f"Mismatch.delay must be a whole number of steps >= 0, got {self.delay!r}")
 
@@ -69,6 +79,9 @@ class Mismatch:
                 raise ValueError(f"unknown mismatch key(s) {unknown}; valid: {sorted(names)}")
             typed = {}
             for key, raw in value.items():
+                if key == "slosh_zeta" and (raw is None or str(raw).strip().lower() in ("none", "off", "")):
+                    typed[key] = None
+                    continue
                 try:
                     value_f = float(raw)
                 except (TypeError, ValueError):
@@ -82,12 +95,15 @@ class Mismatch:
         raise TypeError(f"cannot make a Mismatch from {type(value).__name__}")
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        if d["slosh_zeta"] is None:  # off: the dict (saved runs, sweep keys) is as before the field
+            del d["slosh_zeta"]
+        return d
 
     def changed(self) -> dict:
         """Only the entries that differ from 'no mismatch'."""
         base = Mismatch()
-        return {k: v for k, v in asdict(self).items() if getattr(base, k) != v}
+        return {k: v for k, v in self.as_dict().items() if getattr(base, k) != v}
 
     def __str__(self) -> str:
         ch = self.changed()

@@ -37,6 +37,8 @@ __all__ = [
     "CUP_HEIGHT", "CUP_HALF_WIDTH", "LEAK_PER_SECOND", "SpillResult", "PhysicalSpill",
     "rim_level", "course_rule_level", "spill_course_rule", "kept_percent", "tilt_series",
     "rod_force_series", "physical_spill", "max_rod_force",
+    "slosh_frequency", "slosh_mass_fraction", "slosh_estimate", "SloshResult",
+    "SLOSH_SENSOR_COLUMN", "has_slosh_body", "slosh_kept",
 ]
 
 CUP_HEIGHT = 1.3        # in units of the rod length l
@@ -252,14 +254,19 @@ def slosh_estimate(traj, *, omega: float | None = None, zeta: float = 0.02,
     along the rod (its specific force is ``F/mc`` along the rod), with the
     dynamics of its sloshing modes.  The first mode is an equivalent pendulum
     of length ``L = g / omega^2`` hinged on the cup axis at ``pivot_height``
-    above the base; in the cup frame (rotating at ``alpha'``) its deflection
-    ``phi`` obeys::
+    ``h_p`` above the base; in the cup frame (origin at the base, rotating at
+    ``alpha'``) the bob sits at ``(L sin phi, h_p - L cos phi)`` and its
+    deflection ``phi`` obeys::
 
-        L phi'' = -a_z sin(phi) - (L + h_p cos(phi)) alpha'' - 2 zeta omega L phi'
+        L phi'' = -a_z sin(phi) - a_x cos(phi) - (L - h_p cos(phi)) alpha''
+                  + h_p alpha'^2 sin(phi) - 2 zeta omega L phi'
 
-    with ``a_z = -F/mc`` the accelerometer's axial specific force (the
-    restoring "gravity", which vanishes in free fall) and ``alpha''`` the cup's
-    angular acceleration (the Euler force).  The surface is taken
+    with ``(a_x, a_z)`` the cup accelerometer's specific force (``a_z = -F/mc``
+    is the restoring "gravity", which vanishes in free fall; ``a_x = 0`` for
+    the course's point-mass cup), the Euler force of the cup's angular
+    acceleration ``alpha''`` (lever arm: the bob's height above the base,
+    ``h_p - L``) and the centrifugal force.  Checked against the MJCF slosh
+    body driven by the same motion (``tests/test_slosh.py``).  The surface is taken
     perpendicular to the pendulum, so the rim rule becomes
     ``level <= 1.3 l - (l/3) |tan phi|``.  One-way coupled: the 13 % of the
     liquid in the mode is not fed back to the flight (a first estimate, not an
@@ -276,13 +283,15 @@ def slosh_estimate(traj, *, omega: float | None = None, zeta: float = 0.02,
     t = f[:, 0]
     wa = f[:, 1 + 3] + f[:, 1 + 5]
     add = np.gradient(wa, t)
-    az = f[:, 1 + _NX + 2].copy()
-    az[0] = az[1]  # the t = 0 sample precedes the first command
+    ax, az = f[:, 1 + _NX].copy(), f[:, 1 + _NX + 2].copy()
+    ax[0], az[0] = ax[1], az[1]  # the t = 0 sample precedes the first command
     phi = np.zeros(len(t))
     dphi = 0.0
     for k in range(len(t) - 1):  # semi-implicit Euler at the physics step (1 ms << 1/omega)
         h = t[k + 1] - t[k]
-        acc = (-az[k] * np.sin(phi[k]) - (L + hp * np.cos(phi[k])) * add[k]) / L - 2 * zeta * om * dphi
+        s, c = np.sin(phi[k]), np.cos(phi[k])
+        acc = (-az[k] * s - ax[k] * c - (L - hp * c) * add[k] + hp * wa[k] ** 2 * s) / L \
+            - 2 * zeta * om * dphi
         dphi += h * acc
         phi[k + 1] = phi[k] + h * dphi
     cap = rim_level(phi, l)
@@ -293,3 +302,42 @@ def slosh_estimate(traj, *, omega: float | None = None, zeta: float = 0.02,
     return SloshResult(times=t, phi=phi, kept=float(level[-1] / (CUP_HEIGHT * l)),
                        max_abs_tan=float(np.max(tan)), omega=om, zeta=zeta, length=L,
                        empty_time=float(t[empty[0]]) if len(empty) else float("nan"))
+
+
+# ---- stretch: the slosh body in the MJCF (two-way coupled) ------------------------------
+
+SLOSH_SENSOR_COLUMN = 1 + _NX + 9  # traj.fine column of the slosh hinge angle (chardonnay_plant.SLOSH_SENSOR)
+
+
+def has_slosh_body(traj) -> bool:
+    """Whether ``traj`` was flown on the MuJoCo plant with the slosh body (``Mismatch.slosh_zeta``)."""
+    return (traj.fine is not None and len(traj.fine) > 0
+            and np.asarray(traj.fine).shape[1] > SLOSH_SENSOR_COLUMN
+            and traj.mismatch.get("slosh_zeta") is not None)
+
+
+def slosh_kept(traj) -> SloshResult:
+    """The course's rim rule applied to the MJCF slosh pendulum's angle (two-way coupled).
+
+    Same rule as :func:`slosh_estimate` (``level <= 1.3 l - (l/3) |tan phi|``,
+    what spills never comes back), but ``phi`` is the angle of the slosh hinge
+    of :mod:`quadsim.chardonnay_plant` logged at every physics step, i.e. the
+    mode's motion computed by MuJoCo together with the flight (the 13 % of the
+    drink in the mode acts back on the rod and the drone).  Needs a MuJoCo run
+    with ``substeps_log=True`` and ``mismatch={"slosh_zeta": zeta}``.
+    """
+    if not has_slosh_body(traj):
+        raise ValueError("slosh_kept needs a MuJoCo run with the slosh body "
+                         "(mismatch slosh_zeta=..., substeps_log=True)")
+    l = float(traj.params.get("l", 1.0))
+    g = float(traj.params.get("g", 10.0))
+    om = slosh_frequency(2 * CUP_HALF_WIDTH * l, CUP_HEIGHT * l, g)
+    f = np.asarray(traj.fine)
+    t, phi = f[:, 0], f[:, SLOSH_SENSOR_COLUMN]
+    level = np.minimum.accumulate(rim_level(phi, l))
+    with np.errstate(over="ignore"):
+        tan = np.where(np.abs(phi) >= np.pi / 2, np.inf, np.abs(np.tan(phi)))
+    empty = np.nonzero(level <= 0.0)[0]
+    return SloshResult(times=t, phi=phi, kept=float(level[-1] / (CUP_HEIGHT * l)),
+                       max_abs_tan=float(np.max(tan)), omega=om, zeta=float(traj.mismatch["slosh_zeta"]),
+                       length=g / om**2, empty_time=float(t[empty[0]]) if len(empty) else float("nan"))

@@ -121,7 +121,8 @@ def test_slosh_mode_constants_and_static_deflection():
     """First mode of the 2l/3 x 1.3l cup: ~6.9 rad/s and ~13 % of the liquid (issue 6)."""
     assert spill.slosh_frequency(2 / 3, 1.3, 10.0) == pytest.approx(6.86, abs=0.01)
     assert spill.slosh_mass_fraction(2 / 3, 1.3) == pytest.approx(0.132, abs=0.001)
-    # cup at rest: no slosh; a steady spin-up alpha'' = c: phi -> -(L + h_p) c / g (small angle)
+    # cup at rest: no slosh; a steady spin-up alpha'' = c: phi -> (h_p - L) c / (g - h_p alpha'^2)
+    # (small angle; the Euler force's lever arm is the bob's height h_p - L above the base)
     t = np.arange(0, 8.0 + 1e-9, 0.001)
     fine = np.zeros((len(t), 1 + 8 + 9))
     fine[:, 0] = t
@@ -132,5 +133,5 @@ def test_slosh_mode_constants_and_static_deflection():
     fine[:, 1 + 3] = c * t  # theta_dot grows linearly: alpha'' = c
     res = spill.slosh_estimate(fake_traj(t[[0, -1]], np.zeros((2, 8)), fine), zeta=0.5)
     L, hp = P.g / spill.SLOSH_OMEGA**2, 0.5 * spill.CUP_HEIGHT
-    assert res.phi[-1] == pytest.approx(-(L + hp) * c / P.g, rel=1e-3)
+    assert res.phi[-1] == pytest.approx((hp - L) * c / (P.g - hp * (c * t[-1]) ** 2), rel=1e-3)
     assert res.kept == pytest.approx(1 - abs(np.tan(res.phi).min()) / 3.9, rel=1e-3)
