@@ -5,10 +5,14 @@ measures (course rule, leaking variant, rod force, cup accelerometer), the
 criteria, and a plot (states, thrusts, cup tilt, liquid level, rod force) and
 a Rerun recording (drone, rod, cup with its liquid level, wind) under ``--out``.
 ``--cd 1`` flies the seed's drag value (model and plant), ``--wind -1`` a
-headwind on the plant, ``--cup-mass 1.1`` a heavier cup on the plant.
+headwind on the plant, ``--cup-mass 1.1`` a heavier cup on the plant,
+``--slosh 0.05`` the liquid's first slosh mode as a damped pendulum in the
+plant (damping ratio 0.05; the controller does not know about it): the report
+then adds the kept drink the slosh body implies (rim rule on its angle) and
+when it empties, next to the one-way estimate driven by the same motion.
 
     .venv/bin/python scripts/chardonnay.py [--scenario chardonnay chardonnay_seated]
-        [--cd 0.01] [--wind 0] [--cup-mass 1] [--out runs/chardonnay] [--quick]
+        [--cd 0.01] [--wind 0] [--cup-mass 1] [--slosh ZETA] [--out runs/chardonnay] [--quick]
 """
 
 from __future__ import annotations
@@ -56,7 +60,14 @@ def plot(traj, path: Path) -> Path:
     ax[2, 0].plot(res.times, 100 * res.level / (spill.CUP_HEIGHT * traj.params["l"]), label="course rule")
     leak = spill.spill_course_rule(traj, leak=True)
     ax[2, 0].plot(leak.times, 100 * leak.level / (spill.CUP_HEIGHT * traj.params["l"]), label="leaking 1.5 %/s")
-    ax[2, 0].set_title(f"liquid level [%]: kept {res.kept_percent:.2f} %")
+    title = f"liquid level [%]: kept {res.kept_percent:.2f} %"
+    if spill.has_slosh_body(traj):
+        sl = spill.slosh_kept(traj)
+        ax[0, 1].plot(sl.times, sl.phi, label="slosh phi (MJCF body)")
+        lv = np.minimum.accumulate(spill.rim_level(sl.phi, traj.params["l"]))
+        ax[2, 0].plot(sl.times, 100 * lv / (spill.CUP_HEIGHT * traj.params["l"]), label="slosh body")
+        title += f", slosh body {sl.kept_percent:.1f} %"
+    ax[2, 0].set_title(title)
     ax[2, 1].plot(t, F, label="rod force F [N]")
     ax[2, 1].axhline(0.0, color="k", lw=0.5)
     ax[2, 1].axhline(-1.0, color="r", lw=0.5, ls="--")
@@ -89,6 +100,17 @@ def report(sc, traj) -> dict:
         ph = spill.physical_spill(traj)
         out["physical"] = {"fraction_out": ph.fraction_out, "worst_axial": ph.worst_axial,
                            "worst_time_s": ph.worst_time, "max_angle_rad": ph.max_angle}
+        zeta = traj.mismatch.get("slosh_zeta")
+        zeta = 0.05 if zeta is None else zeta
+        l, g = traj.params["l"], traj.params["g"]
+        om = spill.slosh_frequency(2 * spill.CUP_HALF_WIDTH * l, spill.CUP_HEIGHT * l, g)
+        ests = {"slosh_one_way": spill.slosh_estimate(traj, omega=om, zeta=zeta)}
+        if spill.has_slosh_body(traj):
+            ests["slosh_body"] = spill.slosh_kept(traj)
+        for key, r in ests.items():
+            out[key] = {"zeta": r.zeta, "omega": r.omega, "kept_percent": r.kept_percent,
+                        "max_abs_tan_phi": r.max_abs_tan, "empty_time_s": r.empty_time,
+                        "max_abs_phi_rad": float(np.max(np.abs(r.phi)))}
     st = traj.solver.get("solve_time")
     if st is not None and len(st):
         out["solve_time_first_s"] = float(st[0])
@@ -104,6 +126,8 @@ def main(argv=None) -> None:
     ap.add_argument("--cd", type=float, default=None, help="drag coefficient of model and plant")
     ap.add_argument("--wind", type=float, default=0.0, help="plant wind wn [m/s] (negative: headwind)")
     ap.add_argument("--cup-mass", type=float, default=1.0, help="plant cup mass factor")
+    ap.add_argument("--slosh", type=float, default=None, metavar="ZETA",
+                    help="plant with the first slosh mode as a pendulum of damping ratio ZETA (MuJoCo only)")
     ap.add_argument("--plant", default="mujoco", choices=["mujoco", "model"])
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "chardonnay")
     ap.add_argument("--no-record", action="store_true")
@@ -115,14 +139,17 @@ def main(argv=None) -> None:
     from quadsim.recording_chardonnay import record_chardonnay
     from quadsim.scenarios.chardonnay import controller_for
 
-    mismatch = {"wind_n": args.wind, "cup_mass": args.cup_mass}
+    mismatch = {"wind_n": args.wind, "cup_mass": args.cup_mass, "slosh_zeta": args.slosh}
+    if args.slosh is not None and args.plant != "mujoco":
+        ap.error("--slosh needs the MuJoCo plant")
     summary = []
     for name in args.scenario:
         sc = quadsim.scenario(name)
         if args.cd is not None:
             sc.params = sc.params.replace(CD=args.cd)
         tag = name + (f"_cd{args.cd:g}" if args.cd is not None else "") + \
-            (f"_wind{args.wind:g}" if args.wind else "") + (f"_cup{args.cup_mass:g}" if args.cup_mass != 1 else "")
+            (f"_wind{args.wind:g}" if args.wind else "") + (f"_cup{args.cup_mass:g}" if args.cup_mass != 1 else "") + \
+            (f"_slosh{args.slosh:g}" if args.slosh is not None else "")
         opts = {"first_iterations": 2, "iterations": 1} if args.quick else {}
         if args.true_model:
             from controllers.nlmpc import ChardonnayNLMPC, NLMPCOptions
@@ -151,6 +178,11 @@ def main(argv=None) -> None:
               f"max F {rep['max_rod_force_N']:+.3f} N, passed={ev['passed']}")
         for c in ev["checks"]:
             print(f"   {'ok ' if c['passed'] else 'NO '} {c['name']}: {c['value']:.4g} ({c['op']} {c['target']:g})")
+        for key in ("slosh_body", "slosh_one_way"):
+            if key in rep:
+                r = rep[key]
+                print(f"   {key} (zeta {r['zeta']:g}): kept {r['kept_percent']:.2f} %, max |phi| "
+                      f"{r['max_abs_phi_rad']:.3f} rad, empty at {r['empty_time_s']:.3f} s")
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
 
 

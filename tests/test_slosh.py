@@ -146,3 +146,23 @@ def test_one_way_estimate_agrees_with_the_two_way_body_on_a_gentle_manoeuvre():
     plain.step(ch.hover_control(P))
     with pytest.raises(ValueError, match="slosh body"):
         spill.slosh_kept(as_traj(plain, Mismatch()))
+
+
+def test_chardonnay_script_slosh_flag(tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    r = subprocess.run([sys.executable, "scripts/chardonnay.py", "--scenario", "chardonnay", "--quick",
+                        "--slosh", "0.05", "--no-record", "--out", str(tmp_path)], cwd=root,
+                       capture_output=True, text=True, timeout=600,
+                       env={"MUJOCO_GL": "egl", "MPLBACKEND": "Agg", "CI": "1", "OMP_NUM_THREADS": "1",
+                            "PATH": "/usr/bin:/bin"})
+    assert r.returncode == 0, r.stderr
+    rep = json.loads((tmp_path / "summary.json").read_text())[0]
+    assert rep["mismatch"] == "slosh_zeta=0.05"
+    for key in ("slosh_body", "slosh_one_way"):
+        assert rep[key]["zeta"] == 0.05 and 0 <= rep[key]["kept_percent"] <= 100
+    assert (tmp_path / "chardonnay_slosh0.05.png").stat().st_size > 1000
