@@ -151,6 +151,12 @@ class NLMPCOptions:
             schedule on the proximal weight (``_plan_lm``) instead of Gauss-Newton phases:
             about 2.5x faster (heavily damped QPs need 40 instead of 160 ProxSuite
             iterations), but its plans keep 0.2-0.3 points less (docs/chardonnay.md).
+        qp_max_iter, step_qp_max_iter: ProxSuite's (outer, inner) iteration caps in the first
+            solve and at the later steps.  Measured: first-solve QPs take at most ~500
+            inner iterations over ~11 outer ones, later-step QPs 12-14 median, at most
+            82; uncapped (10000 x 1500), a QP on a plant far from the model (the slosh
+            body) once ran for 20 minutes.  A capped QP fails and the step flies the
+            shifted plan (``status`` 5).
         step_screen: screening margins ``(tilt [rad], thrust [N], rod force [N])`` of the
             later steps' re-solves: rows farther than that from their bounds at the
             shifted plan are left out of that step's QP (``SQPOptions.screen``; the line
@@ -190,6 +196,8 @@ class NLMPCOptions:
     first_coarse_iterations: int = 30
     first_lm: tuple | None = None
     step_screen: tuple | None = (0.1, 5.0, 3.0)
+    qp_max_iter: tuple = (200, 1500)
+    step_qp_max_iter: tuple = (30, 300)
 
 
 class _RobustDenseQP(DenseQP):
@@ -263,7 +271,7 @@ class ChardonnayNLMPC:
         self.options = options or NLMPCOptions()
         o = self.options
         self.sqp = SQP(SQPOptions(max_iter=o.iterations, qp_eps_abs=o.qp_eps_abs, final_kkt=False))
-        self.sqp.qp = _RobustDenseQP(eps_abs=o.qp_eps_abs, max_iter=10000)
+        self.sqp.qp = _RobustDenseQP(eps_abs=o.qp_eps_abs, max_iter=o.qp_max_iter[0], max_iter_in=o.qp_max_iter[1])
         self.u_hover = ch.hover_control(params)
         self._x_ref = None   # [N + 1, 8] warm start states
         self._u_ref = None   # [N, 2] warm start thrusts
@@ -414,7 +422,7 @@ class ChardonnayNLMPC:
         return StageConstraint.nonlinear(fun, jac, np.arange(N), name="rod compression", screen=scr[2])
 
     def _solve(self, x0, xr, ur, sigma, max_iter, soft_terminal=False, proximal=None, radius=np.inf,
-               eps=None, prestabilize=None, chunk=None, screen=False):
+               eps=None, prestabilize=None, chunk=None, screen=False, later=False):
         """Build the OCP around the warm start and run the SQP.
 
         With ``chunk``, the SQP runs ``chunk`` iterations at a time (warm-started
@@ -441,6 +449,8 @@ class ChardonnayNLMPC:
                                       screen=screen and self.options.step_screen is not None,
                                       **self.options.sqp_extra)
         self.sqp.qp.eps_abs = eps
+        caps = self.options.step_qp_max_iter if later else self.options.qp_max_iter
+        self.sqp.qp.max_iter, self.sqp.qp.max_iter_in = caps
         if chunk is None:
             res = self.sqp.solve(ocp, z, v)
             u = thrust(res.z[:-1], res.u, np.arange(N))
@@ -679,7 +689,7 @@ class ChardonnayNLMPC:
                                           # screening suits the damped one-iteration repair; the
                                           # undamped re-optimisation after a model change moves
                                           # the plan too far (cup x1.1: 73.8 % kept with it)
-                                          screen=not boost,
+                                          screen=not boost, later=True,
                                           prestabilize=self.options.step_prestabilize,
                                           proximal=(self.options.model_change_proximal if boost
                                                     else self.options.step_proximal)

@@ -120,15 +120,20 @@ class DenseQP:
 
     Args:
         eps_abs: ProxSuite's absolute tolerance on the primal and dual residuals.
-        max_iter: ProxSuite's iteration cap.
+        max_iter: ProxSuite's cap on its *outer* (proximal / multiplier-update) iterations.
+        max_iter_in: its cap on the inner iterations of each outer one (None: ProxSuite's
+            1500).  The reported ``iterations`` count inner ones, so the work of one solve is
+            bounded by ``max_iter * max_iter_in``, not by ``max_iter``: measured on a
+            Chardonnay QP, ``max_iter = 5`` still ran 323 iterations.
         warm_start_duals: also pass the caller's multiplier guess (off by default, see module doc).
     """
 
     def __init__(self, *, eps_abs: float = 1e-9, eps_rel: float = 0.0, max_iter: int = 1000,
-                 warm_start_duals: bool = False):
+                 warm_start_duals: bool = False, max_iter_in: int | None = None):
         self.eps_abs = eps_abs
         self.eps_rel = eps_rel
         self.max_iter = max_iter
+        self.max_iter_in = max_iter_in
         self.warm_start_duals = warm_start_duals
         self._qp = None
         self._dims = None
@@ -172,6 +177,11 @@ class DenseQP:
         else:
             self._qp.update(H=H, g=g, A=A, b=b, C=C, l=l, u=u)
         qp = self._qp
+        # tolerances and caps may change between calls (the object outlives them)
+        qp.settings.eps_abs = self.eps_abs
+        qp.settings.max_iter = self.max_iter
+        if self.max_iter_in is not None:
+            qp.settings.max_iter_in = self.max_iter_in
         # An explicit all-zero dual guess made ProxSuite stall or diverge on
         # small well-posed QPs (tests/test_qp.py); without a guess it starts
         # from its own equality-constrained point.

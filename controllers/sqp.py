@@ -307,7 +307,8 @@ class SQPOptions:
         screen: leave out of each QP the hard rows farther from their bounds than their
             constraint's ``screen`` margin (a working-set heuristic for warm-started
             re-solves: smaller QPs; the filter line search still sees every row).
-        elastic_max_iter: ProxSuite iterations allowed to the hard-first attempt.
+        elastic_max_iter, elastic_max_iter_in: ProxSuite's outer and inner iteration caps
+            of the hard-first attempt (its work is bounded by their product).
         hessian_min_eig: smallest eigenvalue kept when an exact Hessian is convexified.
         warm_start_duals: pass multiplier guesses to ProxSuite (off: see controllers/qp.py).
         backend: ``"condensed"`` (ProxSuite dense on the condensed QP), ``"sparse"``
@@ -334,6 +335,7 @@ class SQPOptions:
     soft_quadratic: float = 1e-6
     soft_mode: str = "elastic"
     elastic_max_iter: int = 30
+    elastic_max_iter_in: int = 100
     elastic_retry: int = 8
     screen: bool = False
     hessian_min_eig: float = 1e-8
@@ -491,7 +493,7 @@ class SQP:
         # the hard-first attempt of the elastic mode gets few iterations: when the
         # soft rows cannot all hold, ProxSuite's infeasibility detection can take
         # seconds, and the slack QP answers the same question reliably
-        self.qp_hard = DenseQP(eps_abs=o.qp_eps_abs, max_iter=o.elastic_max_iter)
+        self.qp_hard = DenseQP(eps_abs=o.qp_eps_abs, max_iter=o.elastic_max_iter, max_iter_in=o.elastic_max_iter_in)
         self.elastic_fallbacks = 0      # QPs that needed the slacks (diagnostics)
         # QP shapes whose last elastic attempt failed -> QPs of that shape skipped since
         # (the next SQP iterations of the same problem go straight to the slack QP)

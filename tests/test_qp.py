@@ -183,3 +183,24 @@ def test_stage_rows_gather_path_for_single_component_rows():
     Gz[[0, 1, 2, 3], [2, 0, 3, 1]] = [1.0, -2.0, 0.5, 3.0]
     ref = np.einsum("mi,min->mn", Gz, Gam[stages])
     np.testing.assert_allclose(stage_rows(Gam, stages, Gz), ref, atol=1e-14)
+
+
+def test_outer_and_inner_iteration_caps_bound_the_work():
+    """ProxSuite's max_iter caps its outer iterations only; with max_iter_in as well the
+    reported (inner) iterations stay within max_iter * (max_iter_in + 1)."""
+    rng = np.random.default_rng(0)
+    n, m = 30, 60
+    H, g, C = np.eye(n), 10 * rng.normal(size=n), rng.normal(size=(m, n))
+    args = (H, g, C, -0.1 * np.ones(m), 0.1 * np.ones(m), np.full(n, -np.inf), np.full(n, np.inf))
+    full = DenseQP(eps_abs=1e-12).solve(*args)
+    assert full.ok and full.iterations > 10
+    outer_only = DenseQP(eps_abs=1e-12, max_iter=2).solve(*args)
+    capped = DenseQP(eps_abs=1e-12, max_iter=2, max_iter_in=3).solve(*args)
+    assert outer_only.status is QPStatus.MAX_ITER and outer_only.iterations > 2 * (3 + 1)
+    assert capped.status is QPStatus.MAX_ITER and capped.iterations <= 2 * (3 + 1)
+    qp = DenseQP(eps_abs=1e-12, max_iter=2, max_iter_in=3)
+    qp.solve(*args)
+    qp.max_iter, qp.max_iter_in = 1000, 1500      # caps changed on a live object apply
+    again = qp.solve(*args)
+    assert again.ok
+    np.testing.assert_allclose(again.x, full.x, atol=1e-8)
