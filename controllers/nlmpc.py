@@ -146,6 +146,14 @@ class NLMPCOptions:
         model_change_iterations: SQP iterations of a re-solve right after the model's cup
             mass moved by more than 0.2 %.
         model_change_proximal: the proximal weight of that re-solve.
+        model_change_max: at most this many such re-solves per run (a mass that keeps
+            moving is not a cup-mass error: each one costs 0.3 s to seconds).
+        mass_fit_tol: the fit is rejected, and the estimate stays at the prior for the
+            rest of the run, when the largest one-step residual after it exceeds this
+            (state units per control step).  Measured on MuJoCo (`chardonnay`): nominal
+            and cup-mass corners 1.1e-5, 1 m/s headwind 2.1e-4, drone mass x1.1 with
+            inertia x0.9 0.16, 20 ms motor lag 0.94 (it kept 0 % before this test, 74 %
+            with it; the drone-mass plant 78.3 -> 80.8 %).
         first_coarse, first_coarse_iterations: coarse-to-fine first solve (see ``_coarse_guess``).
         first_lm: ``(rho0, floor, down, up)``: the first solve as a Levenberg-Marquardt
             schedule on the proximal weight (``_plan_lm``) instead of Gauss-Newton phases:
@@ -192,6 +200,8 @@ class NLMPCOptions:
     mass_prior_weight: float = 1e-6
     model_change_iterations: int = 6
     model_change_proximal: float = 0.0
+    model_change_max: int = 2
+    mass_fit_tol: float = 1e-2
     first_coarse: int = 1
     first_coarse_iterations: int = 30
     first_lm: tuple | None = None
@@ -288,6 +298,9 @@ class ChardonnayNLMPC:
         self._history = []   # measured transitions (x_k, u_k, x_{k+1}) for the cup-mass fit
         self._last = None    # (i, x, u) of the last call
         self.mass_estimates = []
+        self.mass_fit_residuals = []   # largest one-step residual after each fit
+        self.mass_fit_rejected = False
+        self._boosts = 0               # re-optimising re-solves after a mass change so far
         self._best_score = np.inf   # largest flown tilt of the best iterate of the last chunked solve
         warm_up_kernels()
 
@@ -644,8 +657,16 @@ class ChardonnayNLMPC:
             J = (pred(m_new + h) - pred(m_new - h)) / (2 * h)
             m_new = m_new + (float(np.sum(J * r)) + w * (m0 - m_new)) / (float(np.sum(J * J)) + w)
             m_new = float(np.clip(m_new, 0.5 * m0, 2.0 * m0))
+        residual = float(np.max(np.abs(x1 - pred(m_new))))
+        self.mass_fit_residuals.append(residual)
+        if residual > o.mass_fit_tol:
+            # the cup's mass does not explain the flight (motor lag, a slosh mode, a drone
+            # that differs...): fitting it anyway chases the other error; back to the prior
+            self.mass_fit_rejected = True
+            m_new = m0
         self.mass_estimates.append(m_new)
-        moved = abs(m_new - m) > 2e-3 * m0
+        moved = abs(m_new - m) > 2e-3 * m0 and self._boosts < o.model_change_max
+        self._boosts += int(moved)
         if m_new != m:
             self.p = replace(self.p, mc=m_new)
             self.u_hover = ch.hover_control(self.p)
@@ -658,7 +679,7 @@ class ChardonnayNLMPC:
         i = int(i)
         boost = False
         if self.options.estimate_cup_mass and self._last is not None and self._last[0] == i - 1 \
-                and self.steps - i > 0:
+                and self.steps - i > 0 and not self.mass_fit_rejected:
             self._history.append((self._last[1], self._last[2], z.copy()))
             boost = self._update_mass()
         first = self._x_ref is None

@@ -133,3 +133,18 @@ def test_levenberg_marquardt_first_solve_returns_a_plan_that_reaches_the_target(
     rhos = [r for r, _ in ctrl.first_lm_log]
     improved = [i for i in range(1, len(scores)) if scores[i] < min(scores[:i])]
     assert all(rhos[i + 1] < rhos[i] for i in improved if i + 1 < len(rhos))
+
+
+def test_cup_mass_fit_is_rejected_when_the_cup_does_not_explain_the_flight(chardonnay_run):
+    """On the nominal plant the fit is kept (residual ~1e-5); with a 20 ms motor lag no cup mass
+    explains the transitions (residual ~1): the estimate goes back to the prior for the rest of
+    the run, no re-optimising re-solve is spent on it, and the flight still ends near the target
+    (before this test a lagging plant drove the estimate 0.75..1.47 kg and 1-13 s per step)."""
+    sc, _, nominal = chardonnay_run
+    assert not nominal.mass_fit_rejected and max(nominal.mass_fit_residuals) < 1e-3
+    ctrl = sc.controller()
+    traj = quadsim.simulate(sc, controller=ctrl, plant="mujoco", mismatch=quadsim.Mismatch(motor_lag=0.02))
+    assert ctrl.mass_fit_rejected and max(ctrl.mass_fit_residuals) > 0.1
+    assert ctrl.mass_estimates[-1] == P.mc and ctrl._boosts == 0
+    assert spill.kept_percent(traj) > 60.0
+    assert terminal_errors(traj)["rn"] < 0.5
