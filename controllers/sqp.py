@@ -812,23 +812,23 @@ class SQP:
         H, g = condensed_cost(Gam, w, Q, gz, R, gu, S, A=A, B=B)
         if exact:
             H = _convexify(H, self.options.hessian_min_eig)
-        Crow = stage_rows(Gam, st, Gz, Gu)                        # [m, N nu]
         eq, hard = lay["eq"], lay["ineq"]
         su, sl = lay["soft_up"], lay["soft_lo"]
         ns = len(su) + len(sl)
         nd = N * nu
         n = nd + ns
         nh = len(hard)
+        # condensed rows [., N nu] of the rows in this QP only (screened rows are left out)
+        used = np.concatenate([hard, su, sl, eq]).astype(int)
+        Crow = stage_rows(Gam, st[used], Gz[used], Gu[used])
         C = np.zeros((nh + ns, n))
-        C[:nh, :nd] = Crow[hard]
-        # soft upper rows: C du - s <= hi - lin0; soft lower rows: C du + s >= lo - lin0
-        C[nh:nh + len(su), :nd] = Crow[su]
-        C[nh + len(su):, :nd] = Crow[sl]
+        # hard rows, then soft upper rows: C du - s <= hi - lin0; soft lower rows: C du + s >= lo - lin0
+        C[:, :nd] = Crow[:nh + ns]
         C[nh + np.arange(ns), nd + np.arange(ns)] = np.concatenate([-np.ones(len(su)), np.ones(len(sl))])
         Aeq = None
         if len(eq):
             Aeq = np.zeros((len(eq), n))
-            Aeq[:, :nd] = Crow[eq]
+            Aeq[:, :nd] = Crow[nh + ns:]
         rho_s = np.concatenate([lay["rho"][su], lay["rho"][sl]])
         if ns:
             Hf = np.zeros((n, n))
@@ -843,7 +843,7 @@ class SQP:
         s_cur = np.concatenate([np.maximum(pt.rows[su] - hi_r[su], 0.0),
                                 np.maximum(lo_r[sl] - pt.rows[sl], 0.0)])
         qpd = {"backend": "condensed", "H": Hf, "C": C, "lb": lb, "ub": ub, "A": Aeq, "Gam": Gam, "w": w,
-               "Crow": Crow, "lay": lay,
+               "lay": lay,
                "gz": gz, "gu": gu, "ns": ns, "rho_s": rho_s, "s_cur": s_cur, "Ak": A, "Bk": B,
                "Q": Q, "S": S, "Gz": Gz, "Gu": Gu}
         lin0 = v + np.einsum("mi,mi->m", Gz, w[st])               # row value at du = 0
