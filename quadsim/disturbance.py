@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["CourseDisturbance"]
+__all__ = ["CourseDisturbance", "kick_bound_study"]
 
 
 class CourseDisturbance:
@@ -34,3 +34,23 @@ class CourseDisturbance:
         if j >= len(self._kicks):
             return None
         return self._kicks[j]
+
+
+def kick_bound_study(p, seeds, bound, *, mass: float = 1.0, steps: int = 1000, indices=(1, 3, 5), log=None):
+    """Best-case reference points for every kick of the course disturbance, seed by seed.
+
+    ``bound(k, kick) -> (reach, hold)`` [m] is evaluated at each kick step ``k``
+    (the studies in ``scripts/sweep_lqr_hover.py`` and ``scripts/track_circle.py``
+    pass their box-constrained iLQR bounds on the true plant ``p``).  Returns one
+    row per seed ``{"seed", "mass", "reach_m": [...], "hold_m": [...]}``; ``log``
+    (e.g. ``print``) gets a one-line summary per seed.
+    """
+    rows = []
+    for s in seeds:
+        d = CourseDisturbance(p.dt, steps, indices, seed=s)
+        b = np.array([bound(k, d.kick(k)) for k in range(0, steps, d.every)])
+        rows.append({"seed": s, "mass": mass, "reach_m": b[:, 0].tolist(), "hold_m": b[:, 1].tolist()})
+        if log is not None:
+            log(f"mass x{mass} seed {s}: worst kick: reach {b[:, 0].max():.3f} m, hold {b[:, 1].max():.3f} m "
+                f"(hold per kick {np.round(b[:, 1], 3).tolist()})")
+    return rows

@@ -151,18 +151,12 @@ def generic_recovery_bound(p, kick, steps: int = 90, horizon: int = 150):
 
 def bound_study(seeds, mass):
     import quadsim
-    from quadsim.disturbance import CourseDisturbance
+    from quadsim.disturbance import kick_bound_study
 
     p0 = quadsim.get_params("ilqr2022")
     p = p0.replace(mass=p0.mass * mass)
-    rows = []
-    for s in seeds:
-        d = CourseDisturbance(p.dt, 1000, (1, 3, 5), seed=s)
-        b = np.array([kick_bound(p, d.kick(i)) for i in range(0, 1000, 100)])
-        rows.append({"seed": s, "mass": mass, "reach_m": b[:, 0].tolist(), "hold_m": b[:, 1].tolist()})
-        print(f"mass x{mass} seed {s}: worst kick: reach {b[:, 0].max():.3f} m, hold {b[:, 1].max():.3f} m "
-              f"(hold per kick {np.round(b[:, 1], 3).tolist()})", flush=True)
-    return rows
+    return kick_bound_study(p, seeds, lambda k, kick: kick_bound(p, kick), mass=mass,
+                            log=lambda line: print(line, flush=True))
 
 
 def summarize(rows):

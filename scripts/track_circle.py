@@ -120,18 +120,12 @@ def circle_kick_bound(p_true, k0: int, kick, *, steps: int = 99, stay: int = 51)
 
 def bound_study(seeds, mass):
     import quadsim
-    from quadsim.disturbance import CourseDisturbance
+    from quadsim.disturbance import kick_bound_study
 
     p0 = quadsim.get_params("ilqr2022")
     p = p0.replace(mass=p0.mass * mass)
-    rows = []
-    for s in seeds:
-        d = CourseDisturbance(p.dt, 1000, (1, 3, 5), seed=s)
-        b = np.array([circle_kick_bound(p, k, d.kick(k)) for k in range(0, 1000, 100)])
-        rows.append({"seed": s, "mass": mass, "reach_m": b[:, 0].tolist(), "hold_m": b[:, 1].tolist()})
-        print(f"mass x{mass} seed {s}: worst kick: reach {b[:, 0].max():.3f} m, hold {b[:, 1].max():.3f} m "
-              f"(hold per kick {np.round(b[:, 1], 3).tolist()})", flush=True)
-    return rows
+    return kick_bound_study(p, seeds, lambda k, kick: circle_kick_bound(p, k, kick), mass=mass,
+                            log=lambda line: print(line, flush=True))
 
 
 def _kick_run(job):

@@ -138,3 +138,24 @@ def test_unknown_scenario_lists_the_valid_names():
 def test_bad_mismatch_is_rejected(spec, match):
     with pytest.raises(ValueError, match=match):
         quadsim.Mismatch.coerce(spec)
+
+
+def test_kick_bound_study_visits_every_kick_of_each_seed():
+    """The per-kick study helper calls the bound at each kick step with that seed's kick."""
+    from quadsim.disturbance import CourseDisturbance, kick_bound_study
+
+    p = quadsim.get_params("ilqr2022")
+    calls = []
+
+    def bound(k, kick):
+        calls.append((k, np.array(kick)))
+        return float(k), float(np.max(np.abs(kick)))
+
+    lines = []
+    rows = kick_bound_study(p, [3, 4], bound, mass=0.8, log=lines.append)
+    assert [r["seed"] for r in rows] == [3, 4] and all(r["mass"] == 0.8 for r in rows)
+    assert [k for k, _ in calls] == list(range(0, 1000, 100)) * 2
+    d = CourseDisturbance(p.dt, 1000, (1, 3, 5), seed=4)
+    np.testing.assert_array_equal(rows[1]["hold_m"], [np.max(np.abs(d.kick(k))) for k in range(0, 1000, 100)])
+    assert rows[0]["reach_m"] == [float(k) for k in range(0, 1000, 100)]
+    assert len(lines) == 2 and lines[1].startswith("mass x0.8 seed 4: worst kick")
