@@ -46,3 +46,12 @@ def central_difference_jacobian(fun, x, eps: float = 1e-6) -> np.ndarray:
         e[j] = eps
         cols.append((fun(x + e) - fun(x - e)) / (2 * eps))
     return np.stack(cols, -1)
+
+
+def nominal_mujoco_run(name: str):
+    """``(scenario, trajectory, controller)``: the scenario's own controller flown on MuJoCo."""
+    import quadsim
+
+    sc = quadsim.scenario(name)
+    ctrl = sc.controller()
+    return sc, quadsim.simulate(sc, controller=ctrl, plant="mujoco"), ctrl

@@ -13,13 +13,12 @@ import pytest
 import quadsim
 from quadsim import spill
 from quadsim.scenarios.chardonnay import terminal_errors
+from support import nominal_mujoco_run
 
 
 @pytest.fixture(scope="module")
 def seated_run():
-    sc = quadsim.scenario("chardonnay_seated")
-    ctrl = sc.controller()
-    return sc, quadsim.simulate(sc, controller=ctrl, plant="mujoco"), ctrl
+    return nominal_mujoco_run("chardonnay_seated")
 
 
 def test_chardonnay_seated_targets_on_mujoco(seated_run):

@@ -3,7 +3,7 @@ and the issue's closed-loop targets on the MuJoCo plant (``chardonnay``)."""
 
 import numpy as np
 import pytest
-from support import central_difference_jacobian
+from support import central_difference_jacobian, nominal_mujoco_run
 
 import quadsim
 from controllers.nlmpc import NUA, S, ChardonnayNLMPC, NLMPCOptions
@@ -83,9 +83,7 @@ def test_controller_returns_finite_bounded_thrusts_far_from_its_plan(chardonnay_
 
 @pytest.fixture(scope="module")
 def chardonnay_run():
-    sc = quadsim.scenario("chardonnay")
-    ctrl = sc.controller()
-    return sc, quadsim.simulate(sc, controller=ctrl, plant="mujoco"), ctrl
+    return nominal_mujoco_run("chardonnay")
 
 
 def test_chardonnay_targets_on_mujoco(chardonnay_run):
