@@ -932,7 +932,8 @@ class SQP:
                 self._sparse = SparseQP(eps_abs=o.qp_eps_abs, max_iter=o.qp_max_iter)
             return self._sparse.solve(qpd["H"], qpd["g"], qpd["A"], vec["b"], qpd["C"], vec["l"], vec["u"])
         ns = qpd["ns"]
-        shape = (len(qpd["lb"]), qpd["C"].shape[0])
+        # the QP's family: variables and slacks (screening changes the row count between QPs)
+        shape = (len(qpd["lb"]), ns)
         skips = self._needs_slacks.get(shape, 0)
         if skips:
             self._needs_slacks[shape] = (skips + 1) % (self.options.elastic_retry + 1)

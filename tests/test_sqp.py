@@ -2,6 +2,8 @@
 (seed 003, Exercise 2), an LQR problem against the Riccati pass, and the KKT
 conditions of box- and nonlinearly-constrained solutions."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -155,6 +157,31 @@ def test_elastic_retry_skips_failed_hard_attempts_with_the_same_answer():
         np.testing.assert_allclose(r1.u, r0.u, atol=1e-7)
     assert every.elastic_fallbacks == 3                    # each re-solve tried the hard rows and failed
     assert retry.elastic_fallbacks == 1                    # only the first one did
+
+
+def test_elastic_retry_survives_screening_that_changes_the_row_count():
+    """With screening the QPs of one problem have different row counts; a failed hard
+    attempt is still remembered for the next QPs of that problem (its variables and slacks)."""
+    ocp, _, opts = _soft_floor_problem()
+    N = ocp.N
+    speed = StageConstraint.linear([[0.0, 1.0]], [[0.0]], -0.8, 0.8, np.arange(1, N + 1), screen=0.3)
+    ocp = replace(ocp, constraints=ocp.constraints + (speed,))
+    ref = SQP(opts, screen=True, elastic_retry=0)
+    sqp = SQP(opts, screen=True)
+    lay = sqp._layout(ocp)
+    rows = []
+    for c in (0.0, 1.0, 2.0):                              # three re-solves from different guesses
+        u0 = np.full((N, 1), c)
+        z0 = np.empty((N + 1, 2))
+        z0[0] = ocp.x0
+        for k in range(N):
+            z0[k + 1] = ocp.dynamics(z0[k:k + 1], u0[k:k + 1], np.array([k]))[0]
+        rows.append(len(sqp._screened(lay, sqp._point(ocp, lay, z0, u0))["ineq"]))
+        r0, r1 = ref.solve(ocp, z0, u0), sqp.solve(ocp, z0, u0)
+        assert r0.status is SQPStatus.CONVERGED and r1.status is SQPStatus.CONVERGED, r1.log[-1]
+        np.testing.assert_allclose(r1.z, r0.z, atol=1e-7)
+    assert len(set(rows)) == 3                              # their first QPs differ in size
+    assert ref.elastic_fallbacks == 3 and sqp.elastic_fallbacks == 1
 
 
 def test_screening_keeps_the_solution_and_drops_only_far_rows():
