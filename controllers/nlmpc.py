@@ -51,7 +51,11 @@ an LQR (the task is over).
 
 **First solve.**  From hover: the hover linearization cannot reach 4 m inside
 the thrust box (its QP is infeasible), so the first solve uses the soft
-terminal condition; 30 Gauss-Newton SQP iterations.
+terminal condition.  By default it is a Levenberg-Marquardt schedule on a
+proximal weight (``first_lm``, :meth:`ChardonnayNLMPC._plan_lm`): 30 SQP
+iterations in chunks of 3, each chunk's plan flown on the model to judge it;
+``first_lm=None`` gives the older 30 undamped Gauss-Newton iterations (2.5x
+slower, docs/chardonnay.md).
 
 **Cup-mass estimate.**  From step 1 on, the cup mass of the model is fitted to
 every measured transition so far (``min_m sum_k |x_{k+1} - f(x_k, u_k; m)|^2 +
@@ -104,7 +108,9 @@ class NLMPCOptions:
 
     Attributes:
         method: integrator of the model (``"rk4"``; ``"euler"`` is the seeds' choice).
-        effort_weight: ``w_u`` [1/N^2] on ``|u - u_hover|^2``.
+        effort_weight: ``w_u`` [1/N^2] on ``|u - u_hover|^2``: a tie-breaker.  Measured
+            (docs/chardonnay.md, 15 Dec): at 1e-6 it cost the plan about 0.004 rad of
+            tilt (about 0.2 points kept) and kept the LM first solve in a worse basin.
         epigraph_quadratic: ``w_s`` [1/rad^2].
         min_compression: ``F_min`` [N]: rod force kept ``<= -F_min`` (None: no constraint).
         first_iterations: SQP iterations of the first (full-horizon) solve.
@@ -156,9 +162,14 @@ class NLMPCOptions:
             with it; the drone-mass plant 78.3 -> 80.8 %).
         first_coarse, first_coarse_iterations: coarse-to-fine first solve (see ``_coarse_guess``).
         first_lm: ``(rho0, floor, down, up)``: the first solve as a Levenberg-Marquardt
-            schedule on the proximal weight (``_plan_lm``) instead of Gauss-Newton phases:
-            about 2.5x faster (heavily damped QPs need 40 instead of 160 ProxSuite
-            iterations), but its plans keep 0.2-0.3 points less (docs/chardonnay.md).
+            schedule on the proximal weight (``_plan_lm``), the default; None: undamped
+            Gauss-Newton phases (``first_iterations`` in chunks of ``first_chunk``, the
+            best flown chunk kept).  Heavily damped QPs need about 40 instead of 160
+            ProxSuite iterations; measured on this machine: 1.5 s and 84.04 % kept against
+            3.7-4.2 s and 84.08 % (docs/chardonnay.md, "Speed pass 3").
+        first_screen: screening (``step_screen``) in the LM first solve too: its damped
+            steps are short, so rows far from their bounds stay inactive (the seated
+            OCP's first solve 2.8 -> 1.8 s).
         qp_max_iter, step_qp_max_iter: ProxSuite's (outer, inner) iteration caps in the first
             solve and at the later steps.  Measured: first-solve QPs take at most ~500
             inner iterations over ~11 outer ones, later-step QPs 12-14 median, at most
@@ -172,7 +183,7 @@ class NLMPCOptions:
     """
 
     method: str = "rk4"
-    effort_weight: float = 1e-6
+    effort_weight: float = 1e-7
     epigraph_quadratic: float = 1.0
     min_compression: float | None = None
     first_iterations: int = 30
@@ -204,10 +215,11 @@ class NLMPCOptions:
     mass_fit_tol: float = 1e-2
     first_coarse: int = 1
     first_coarse_iterations: int = 30
-    first_lm: tuple | None = None
+    first_lm: tuple | None = (1e-3, 1e-7, 0.1, 3.0)
     step_screen: tuple | None = (0.1, 5.0, 3.0)
     qp_max_iter: tuple = (200, 1500)
     step_qp_max_iter: tuple = (30, 300)
+    first_screen: bool = False
 
 
 class _RobustDenseQP(DenseQP):
@@ -269,6 +281,7 @@ class ChardonnayNLMPC:
         plan: ``[N + 1, 8]`` predicted states of the last solve.
         plan_controls: ``[N, 2]`` its thrusts.
         first_solve: the first solve's :class:`controllers.sqp.SQPResult` list.
+        first_plan_tilt: the first plan's largest cup tilt [rad].
     """
 
     def __init__(self, params: ChardonnayParams, *, steps: int = 100, target=None,
@@ -293,6 +306,7 @@ class ChardonnayNLMPC:
         self.first_solve = []
         self.first_iterations_done = 0
         self.first_cached = False
+        self.first_plan_tilt = None   # largest |alpha| of the first plan
         self._hold_gain = None
         self.p_nominal = params
         self._history = []   # measured transitions (x_k, u_k, x_{k+1}) for the cup-mass fit
@@ -520,11 +534,55 @@ class ChardonnayNLMPC:
             (self._x_ref, self._u_ref, self._sigma, self._past_tilt, self.first_solve,
              self.first_iterations_done) = copy.deepcopy(_PLAN_CACHE[key])
             self.plan, self.plan_controls = self._x_ref.copy(), self._u_ref.copy()
-            return self.plan
-        self._plan_from(x0)
-        if key is not None:
-            _PLAN_CACHE[key] = copy.deepcopy((self._x_ref, self._u_ref, self._sigma, self._past_tilt,
-                                              self.first_solve, self.first_iterations_done))
+        else:
+            self._plan_from(x0)
+            if key is not None:
+                _PLAN_CACHE[key] = copy.deepcopy((self._x_ref, self._u_ref, self._sigma, self._past_tilt,
+                                                  self.first_solve, self.first_iterations_done))
+        self.first_plan_tilt = float(np.max(np.abs(ch.cup_tilt(self.plan))))
+        return self.plan
+
+    def flown_plan(self, x0):
+        """The current plan's thrusts flown on the model from ``x0`` through its TVLQR law
+        (clipped to the thrust box): ``(states [N + 1, 8], thrusts [N, 2])``."""
+        if self._x_ref is None:
+            raise RuntimeError("no plan yet: call plan_from (or the controller) first")
+        return self._fly_law(x0, self._x_ref, self._u_ref)
+
+    def _fly_law(self, x0, xr, ur):
+        K = self._gains(xr, ur)
+        xs = np.empty_like(xr)
+        us = np.empty_like(ur)
+        xs[0] = x0
+        for k in range(len(ur)):
+            us[k] = np.clip(ur[k] + K[k] @ (xs[k] - xr[k]), self.p.u_min, self.p.u_max)
+            xs[k + 1] = ch.discrete_step(xs[k], us[k], self.p, self.options.method)
+        return xs, us
+
+    def plan_from_guess(self, x0, states, thrusts, *, iterations: int = 9, proximal: float = 1e-5):
+        """The first solve from ``x0`` warm-started at a given plan instead of hover.
+
+        For a multistart (``scripts/chardonnay.py --multistart``): the best plan found
+        from other starts, re-solved from the true one (``iterations`` SQP iterations
+        in chunks of 3, proximal weight ``proximal``, the best flown chunk kept).  The
+        controller then continues with its usual later steps.
+        """
+        x0 = np.asarray(x0, dtype=float)
+        xr = np.array(states, dtype=float)
+        ur = np.clip(np.asarray(thrusts, dtype=float), self.p.u_min, self.p.u_max)
+        if xr.shape != (self.steps + 1, ch.NX) or ur.shape != (self.steps, ch.NU):
+            raise ValueError(f"a guess for {self.steps} steps needs states [{self.steps + 1}, {ch.NX}] and "
+                             f"thrusts [{self.steps}, {ch.NU}], got {xr.shape} and {ur.shape}")
+        xr[0] = x0
+        self._past_tilt = abs(float(ch.cup_tilt(x0)))
+        run = np.maximum.accumulate(np.concatenate([[self._past_tilt], np.abs(ch.cup_tilt(xr[1:]))]))
+        self.first_iterations_done = 0
+        res, xs, us, sig = self._solve(x0, xr, ur, np.diff(run), iterations, soft_terminal=True,
+                                       proximal=proximal, chunk=3)
+        self.first_solve = [res]
+        self._x_ref, self._u_ref, self._sigma = xs, us, sig
+        self.plan, self.plan_controls = xs.copy(), us.copy()
+        self.first_plan_tilt = float(np.max(np.abs(ch.cup_tilt(self.plan))))
         return self.plan
 
     def _coarse_guess(self, x0):
@@ -554,8 +612,10 @@ class ChardonnayNLMPC:
         if o.first_coarse > 1 and self.steps % o.first_coarse == 0:
             xr, ur, sigma = self._coarse_guess(x0)
         else:
-            xr, ur = hover_initial_guess(self.p, self.steps, self.target)
-            xr = ch.rollout(x0, ur, self.p, o.method)
+            # hover from x0 under the hover LQR: an open-loop hover rollout from a start
+            # that is not exactly at rest lets the cup fall over (it is an inverted
+            # pendulum), and a first solve from that guess was measured to fail
+            xr, ur = self._fly_law(x0, *hover_initial_guess(self.p, self.steps, self.target))
             sigma = np.zeros(self.steps)
         self._past_tilt = abs(float(ch.cup_tilt(x0)))
         if o.first_lm is not None:
@@ -610,7 +670,8 @@ class ChardonnayNLMPC:
         done = 0
         while done < o.first_iterations:
             n = min(chunk, o.first_iterations - done)
-            res, xs, us, sig = self._solve(x0, *cur, n, soft_terminal=True, proximal=rho, chunk=n)
+            res, xs, us, sig = self._solve(x0, *cur, n, soft_terminal=True, proximal=rho, chunk=n,
+                                           screen=o.first_screen)
             self.first_solve.append(res)
             done += n
             if res.status in (SQPStatus.QP_FAILED, SQPStatus.INFEASIBLE):

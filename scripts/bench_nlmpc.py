@@ -12,7 +12,7 @@ on a 2-core machine shared with other jobs, multi-threaded BLAS on these
 100 x 300 products was measured 2-5x slower than one thread.
 
     .venv/bin/python scripts/bench_nlmpc.py [--scenario chardonnay chardonnay_seated]
-        [--repeat 3] [--plant mujoco] [--first-lm] [--options JSON] [--out runs/bench_nlmpc]
+        [--repeat 3] [--plant mujoco] [--gauss-newton] [--options JSON] [--out runs/bench_nlmpc]
 
 Wall times are the targets; the CPU-time columns (``time.process_time`` of each
 controller call) say what the solve costs when other jobs share the cores.
@@ -72,8 +72,9 @@ def main(argv=None) -> None:
     ap.add_argument("--plant", default="mujoco", choices=["model", "mujoco"])
     ap.add_argument("--steps", type=int, default=None, help="only the first STEPS control steps (smoke test)")
     ap.add_argument("--quick", action="store_true", help="smoke test: a 3-iteration first solve")
-    ap.add_argument("--first-lm", action="store_true",
-                    help="the Levenberg-Marquardt first solve (NLMPCOptions.first_lm): faster, keeps less")
+    ap.add_argument("--gauss-newton", action="store_true",
+                    help="the older undamped Gauss-Newton first solve (first_lm=None, effort 1e-6) beside "
+                         "the default Levenberg-Marquardt one")
     ap.add_argument("--options", type=json.loads, default={},
                     help='further NLMPCOptions as JSON, e.g. \'{"qp_eps_abs": 1e-5, "first_iterations": 24}\'')
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_nlmpc")
@@ -90,9 +91,8 @@ def main(argv=None) -> None:
             dur = None if args.steps is None else args.steps * sc.params.dt
             clear_plan_cache()  # time the first solve itself, not the in-process plan cache
             kw = dict(args.options, **({"first_iterations": 3} if args.quick else {}))
-            if args.first_lm:
-                kw.update(first_lm=(1e-3, 1e-7, 0.1, 3.0), first_coarse=1,
-                          first_iterations=kw.get("first_iterations", 30))
+            if args.gauss_newton:
+                kw.update(first_lm=None, effort_weight=1e-6, first_iterations=kw.get("first_iterations", 30))
             ctrl = _CPUTimed(controller_for(sc, **kw))
             traj = quadsim.simulate(sc, controller=ctrl, plant=args.plant, duration=dur)
             cpu = np.asarray(ctrl.cpu[:len(traj.solver["solve_time"])])

@@ -10,9 +10,14 @@ headwind on the plant, ``--cup-mass 1.1`` a heavier cup on the plant,
 plant (damping ratio 0.05; the controller does not know about it): the report
 then adds the kept drink the slosh body implies (rim rule on its angle) and
 when it empties, next to the one-way estimate driven by the same motion.
+``--multistart K`` plans from the best of K Gauss-Newton first solves started
+from slightly perturbed states (seeded; ``--multistart-scale``) plus the
+default one, re-solved from the true start: under the course rule it finds
+manoeuvres that invert the drone (README, "Why ... ~84 %").
 
     .venv/bin/python scripts/chardonnay.py [--scenario chardonnay chardonnay_seated]
-        [--cd 0.01] [--wind 0] [--cup-mass 1] [--slosh ZETA] [--out runs/chardonnay] [--quick]
+        [--cd 0.01] [--wind 0] [--cup-mass 1] [--slosh ZETA] [--multistart K] [--out runs/chardonnay]
+        [--quick]
 """
 
 from __future__ import annotations
@@ -84,6 +89,44 @@ def plot(traj, path: Path) -> Path:
     return path
 
 
+def multistart(sc, k: int, scale: float, seed: int = 0):
+    """A controller planned from the best of the default first solve and ``k`` Gauss-Newton
+    first solves from starts perturbed by ``scale`` (seeded), each re-solved from the
+    true start (``ChardonnayNLMPC.plan_from_guess``).
+
+    A candidate counts when its plan, flown on the model from the true start, reaches
+    the target within 2 cm / 2 cm/s / 0.02 rad; the smallest largest tilt wins.
+    Returns ``(controller, summary)``.
+    """
+    from quadsim.chardonnay import cup_tilt
+    from quadsim.scenarios.chardonnay import controller_for
+
+    rng = np.random.default_rng(seed)
+    x_true = np.asarray(sc.x0, float)
+    starts = [x_true] + [x_true + scale * rng.standard_normal(len(x_true)) for _ in range(k)]
+    best, rows = None, []
+    for j, x0 in enumerate(starts):
+        probe = controller_for(sc, cache_first_plan=False, **({} if j == 0 else
+                                                              {"first_lm": None, "effort_weight": 1e-6}))
+        probe.plan_from(x0)
+        ctrl = probe
+        if j:
+            ctrl = controller_for(sc, cache_first_plan=False)
+            ctrl.plan_from_guess(x_true, *probe.flown_plan(x0))
+        xs, _ = ctrl.flown_plan(x_true)
+        err = float(np.max(np.abs(xs[-1] - ctrl.target)))
+        tilt = float(np.max(np.abs(cup_tilt(xs))))
+        rows.append({"start": j, "terminal_error": err, "max_tilt_rad": tilt,
+                     "theta_range_rad": [float(xs[:, 2].min()), float(xs[:, 2].max())]})
+        print(f"   multistart {j}: max |alpha| {tilt:.4f} rad, terminal error {err:.3f}, "
+              f"theta in [{xs[:, 2].min():+.2f}, {xs[:, 2].max():+.2f}] rad")
+        if err <= 0.02 and (best is None or tilt < best[0]):
+            best = (tilt, j, ctrl)
+    if best is None:
+        raise RuntimeError("no multistart plan reaches the target")
+    return best[2], {"starts": rows, "chosen": best[1], "scale": scale, "seed": seed}
+
+
 def report(sc, traj) -> dict:
     from quadsim.scenarios.chardonnay import terminal_errors
 
@@ -133,6 +176,10 @@ def main(argv=None) -> None:
     ap.add_argument("--no-record", action="store_true")
     ap.add_argument("--true-model", action="store_true",
                     help="the controller's model has the plant's cup mass (the best a controller could do)")
+    ap.add_argument("--multistart", type=int, default=0, metavar="K",
+                    help="plan from the best of K perturbed-start first solves and the default one")
+    ap.add_argument("--multistart-scale", type=float, default=0.01,
+                    help="standard deviation of the start perturbations (state units)")
     ap.add_argument("--quick", action="store_true", help="smoke test: few iterations, 0.1 s of flight")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -149,7 +196,8 @@ def main(argv=None) -> None:
             sc.params = sc.params.replace(CD=args.cd)
         tag = name + (f"_cd{args.cd:g}" if args.cd is not None else "") + \
             (f"_wind{args.wind:g}" if args.wind else "") + (f"_cup{args.cup_mass:g}" if args.cup_mass != 1 else "") + \
-            (f"_slosh{args.slosh:g}" if args.slosh is not None else "")
+            (f"_slosh{args.slosh:g}" if args.slosh is not None else "") + \
+            (f"_multistart{args.multistart}" if args.multistart else "")
         opts = {"first_iterations": 2, "iterations": 1} if args.quick else {}
         if args.true_model:
             from controllers.nlmpc import ChardonnayNLMPC, NLMPCOptions
@@ -160,6 +208,9 @@ def main(argv=None) -> None:
                                    target=TARGET, options=NLMPCOptions(**dict(sc.extras["nlmpc_options"], **opts)))
         else:
             ctrl = controller_for(sc, **opts)
+        ms = None
+        if args.multistart:
+            ctrl, ms = multistart(sc, args.multistart, args.multistart_scale)
         traj = quadsim.simulate(sc, controller=ctrl, plant=args.plant, mismatch=mismatch,
                                 duration=0.1 if args.quick else None)
         traj.save(args.out / f"{tag}.npz")
@@ -167,10 +218,10 @@ def main(argv=None) -> None:
         if not args.no_record:
             record_chardonnay(traj, args.out / f"{tag}.rrd", sc)
         rep = report(sc, traj)
-        if ctrl.first_solve:  # the first plan's own optimum: the course rule at the control steps
-            from controllers.nlmpc import S
-
-            rep["first_plan_kept_percent"] = float(100 * (1 - np.tan(ctrl.first_solve[-1].z[-1, S]) / 3.9))
+        if ms is not None:
+            rep["multistart"] = ms
+        if ctrl.first_plan_tilt is not None:  # the first plan's own optimum: course rule at the control steps
+            rep["first_plan_kept_percent"] = float(100 * (1 - np.tan(ctrl.first_plan_tilt) / 3.9))
             print(f"{tag}: first plan keeps {rep['first_plan_kept_percent']:.2f} % (control steps)")
         summary.append(rep)
         ev = rep["evaluation"]

@@ -146,3 +146,38 @@ def test_cup_mass_fit_is_rejected_when_the_cup_does_not_explain_the_flight(chard
     assert ctrl.mass_estimates[-1] == P.mc and ctrl._boosts == 0
     assert spill.kept_percent(traj) > 60.0
     assert terminal_errors(traj)["rn"] < 0.5
+
+
+def test_plan_from_guess_re_solves_a_given_plan_from_the_true_start():
+    """``plan_from_guess`` (the multistart's re-solve): from the default plan as the guess the
+    re-solved plan still reaches the target and is not worse; bad input is refused."""
+    x0 = np.zeros(ch.NX)
+    first = ChardonnayNLMPC(P, steps=100, target=TARGET)
+    with pytest.raises(RuntimeError, match="no plan yet"):
+        first.flown_plan(x0)
+    first.plan_from(x0)
+    xs, us = first.flown_plan(x0)
+    tilt = float(np.max(np.abs(ch.cup_tilt(xs))))
+    assert first.first_plan_tilt == pytest.approx(np.max(np.abs(ch.cup_tilt(first.plan))))
+    again = ChardonnayNLMPC(P, steps=100, target=TARGET)
+    again.plan_from_guess(x0, xs, us)
+    ys, vs = again.flown_plan(x0)
+    assert np.all(np.abs(ys[-1] - TARGET) <= 0.02)
+    assert np.all((vs >= P.u_min) & (vs <= P.u_max))
+    assert np.max(np.abs(ch.cup_tilt(ys))) <= tilt + 1e-3
+    with pytest.raises(ValueError, match="needs states"):
+        again.plan_from_guess(x0, xs[:-1], us)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_first_solve_from_a_start_not_at_rest_reaches_the_target(seed):
+    """The first solve's hover guess is flown under the hover LQR: an open-loop hover rollout
+    from a start 1 cm / 0.01 rad off rest lets the cup fall over, and the LM solve from it
+    ended at tilts of 0.7-4.8 rad on 5 of 6 such starts (seeds 0-5; these two included)."""
+    x0 = 0.01 * np.random.default_rng(seed).standard_normal(ch.NX)
+    ctrl = ChardonnayNLMPC(P, steps=100, target=TARGET, options=NLMPCOptions(cache_first_plan=False))
+    ctrl.plan_from(x0)
+    xs, _ = ctrl.flown_plan(x0)
+    err = np.abs(xs[-1] - TARGET)[[ch.RN, ch.RD, ch.VN, ch.VD, ch.TH, ch.GA]]
+    assert np.all(err <= 0.02), err
+    assert np.max(np.abs(ch.cup_tilt(xs))) < 0.6            # about 84 % kept, as from rest

@@ -58,6 +58,8 @@ TRUE_MODEL_OPTIMUM = {  # (scenario, cup-mass factor) -> the true-model plan's k
     ("chardonnay", 0.9): 83.60,         # closed loop with the true model: 83.36
     ("chardonnay_seated", 0.9): 81.18,  # closed loop with the true model: 81.11
 }
+# (Re-measured on 15 Dec with the Levenberg-Marquardt first solve: true-model plans 83.39 /
+# 81.02 %, closed loop 83.37 / 80.97 %; the earlier, higher figures are kept: the stricter.)
 
 
 @dataclass(frozen=True)
@@ -117,14 +119,11 @@ def build(name: str) -> Scenario:
         raise ValueError(f"{name!r} is not built by quadsim.scenarios.chardonnay")
     seated = name == "chardonnay_seated"
     p = get_params("chardonnay2021")
-    # seated: ProxSuite tolerance 1e-4 in the first solve (measured: 50 s instead of 123 s
-    # under load, 82.11 % instead of 82.16 % kept, docs/chardonnay.md)
-    # seated: a coarse-to-fine first solve (15 SQP iterations on 50 steps of 0.04 s, held
-    # and interpolated as the warm start of 9 iterations on the full problem, QP tolerance
-    # 1e-6): measured 10.8 s instead of 27 s (load ~2.5), 82.14 % kept (82.08 % in the
-    # headwind); 6 fine iterations (5 s) kept 81.95 % in the headwind (docs/chardonnay.md)
-    options = ({"min_compression": SEATED_CONTROLLER_MARGIN, "qp_eps_abs": 1e-6, "first_coarse": 2,
-                "first_coarse_iterations": 15, "first_iterations": 9} if seated else {})
+    # seated: the LM first solve with screening, 27 SQP iterations (measured 1.75 s, plan
+    # 82.16 %, closed loop 82.11 %; 24 iterations stop one chunk short: 81.49 %), see
+    # docs/chardonnay.md "Speed pass 3"
+    options = ({"min_compression": SEATED_CONTROLLER_MARGIN, "first_screen": True,
+                "first_iterations": 27} if seated else {})
     desc = ("Flying Chardonnay: rest-to-rest shift of 4 m north in 2 s (100 steps at 50 Hz), "
             "thrust in [0, 80] N, shrinking-horizon NLMPC minimising the largest cup tilt "
             "(course spill rule)")
