@@ -151,7 +151,11 @@ class NLMPCOptions:
         mass_prior_weight: weight of the prior ``mc = params.mc`` in that fit.
         model_change_iterations: SQP iterations of a re-solve right after the model's cup
             mass moved by more than 0.2 %.
-        model_change_proximal: the proximal weight of that re-solve.
+        model_change_proximal: the proximal weight of that re-solve (> 0: damped, and
+            screened like the later steps).  Measured at the cup-mass corners (seed 11):
+            0 (undamped, unscreened; before 15 Dec): that step took 0.9 s (`chardonnay`)
+            and 5.2 s (seated), kept 83.63 / 84.59 % and 81.14 / 82.78 % at x0.9 / x1.1;
+            1e-4: 0.23-0.26 s and 0.37 s, kept 83.50 / 84.28 % and 81.09 / 82.74 %.
         model_change_max: at most this many such re-solves per run (a mass that keeps
             moving is not a cup-mass error: each one costs 0.3 s to seconds).
         mass_fit_tol: the fit is rejected, and the estimate stays at the prior for the
@@ -210,7 +214,7 @@ class NLMPCOptions:
     estimate_cup_mass: bool = True
     mass_prior_weight: float = 1e-6
     model_change_iterations: int = 6
-    model_change_proximal: float = 0.0
+    model_change_proximal: float = 1e-4
     model_change_max: int = 2
     mass_fit_tol: float = 1e-2
     first_coarse: int = 1
@@ -768,10 +772,11 @@ class ChardonnayNLMPC:
             iters = max(self.options.iterations, self.options.model_change_iterations if boost else 0)
             res, xs, us, sg = self._solve(z, xr, ur, sig, iters,
                                           eps=self.options.step_qp_eps_abs,
-                                          # screening suits the damped one-iteration repair; the
-                                          # undamped re-optimisation after a model change moves
-                                          # the plan too far (cup x1.1: 73.8 % kept with it)
-                                          screen=not boost, later=True,
+                                          # screening suits damped re-solves; an undamped
+                                          # re-optimisation after a model change moves the plan
+                                          # too far (cup x1.1: 73.8 % kept with it)
+                                          screen=not boost or self.options.model_change_proximal > 0,
+                                          later=True,
                                           prestabilize=self.options.step_prestabilize,
                                           proximal=(self.options.model_change_proximal if boost
                                                     else self.options.step_proximal)
