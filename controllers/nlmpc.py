@@ -42,7 +42,7 @@ optimisation problem is unchanged.
 
 **Shrinking horizon.**  Each later step re-solves from the previous plan
 shifted by one step, with one SQP iteration (a real-time iteration with the
-filter line search).  Near the end (``N < 10`` steps) the eight terminal
+filter line search).  Near the end (``N < 20`` steps) the eight terminal
 equalities compete with the thrust rows and few controls, and the linearized
 QP can become infeasible: the terminal condition is then an exact L1 penalty
 (the SQP's soft rows).  When a QP fails anyway, the shifted plan is flown
@@ -121,7 +121,11 @@ class NLMPCOptions:
             ``first_chunk`` SQP iterations (None: the last iterate).
         first_soft_phases: calls of the first solve with the soft terminal condition
             (the hover linearization cannot reach rn = 4 m inside the thrust box).
-        soft_terminal_below: horizons shorter than this use the soft terminal condition.
+        soft_terminal_below: horizons shorter than this use the soft terminal condition
+            (the exact L1 penalty: the same answer whenever the hard one is feasible).
+            20, not 10, since 15 Dec: on a MuJoCo plant integrated with implicitfast at
+            2 ms the hard terminal QPs of horizons 10-16 were infeasible and the flight
+            ended 8 cm and 0.37 m/s off; with 20 it ends within 0.1 cm.
         terminal_penalty: L1 weight of the soft terminal condition.
         lqr_state_weight, lqr_control_weight: weights of the pre-stabilising TVLQR.
         qp_eps_abs: ProxSuite's tolerance in the first solve.
@@ -195,7 +199,7 @@ class NLMPCOptions:
     iterations: int = 1
     first_soft_phases: int = 1
     first_chunk: int | None = 3
-    soft_terminal_below: int = 10
+    soft_terminal_below: int = 20
     terminal_penalty: float = 100.0
     lqr_state_weight: float = 1.0
     lqr_control_weight: float = 1.0

@@ -140,12 +140,18 @@ class MujocoPlant:
         physics_dt: MuJoCo timestep in [s]; ``params.dt`` must be a whole multiple.
         substeps_log: also keep the state after every physics step (for measures
             such as the Chardonnay's spill rule that must see every physics step).
+        integrator: MuJoCo's integrator, ``"rk4"`` (the default: matches the analytic
+            RK4 model to 1e-9) or ``"euler"``, ``"implicit"``, ``"implicitfast"`` (to
+            check a controller against a plant integrated the way a default MJCF is).
     """
 
     name = "mujoco"
+    INTEGRATORS = ("rk4", "euler", "implicit", "implicitfast")
 
     def __init__(self, params, mismatch=None, *, physics_dt: float = PHYSICS_DT,
-                 substeps_log: bool = False):
+                 substeps_log: bool = False, integrator: str = "rk4"):
+        if integrator not in self.INTEGRATORS:
+            raise ValueError(f"unknown MuJoCo integrator {integrator!r}; valid: {', '.join(self.INTEGRATORS)}")
         self.params = params
         self.mismatch = Mismatch.coerce(mismatch)
         self.system = _mujoco_system(params.kind)
@@ -156,6 +162,8 @@ class MujocoPlant:
                              f"physics step {physics_dt} s")
         self.physics_dt = physics_dt
         self.spec = self.system.build(params, self.mismatch, physics_dt)
+        self.integrator = integrator
+        self.spec.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{integrator.upper()}")
         try:
             self.model = self.spec.compile()
         except Exception as exc:
@@ -277,5 +285,7 @@ def make_plant(kind: str, params, mismatch=None, **kwargs):
     if kind == "model":
         kwargs.pop("substeps_log", None)
         kwargs.pop("physics_dt", None)
+        if kwargs.pop("integrator", "rk4") != "rk4":
+            raise ValueError("integrator applies to the MuJoCo plant only")
         return ModelPlant(params, mismatch, **kwargs)
     raise ValueError(f"unknown plant {kind!r}; valid: 'mujoco', 'model'")

@@ -59,7 +59,7 @@ def _check_command(u, nu: int, i: int):
 def simulate(scenario, controller: Callable | None = None, plant: str = "mujoco",
              disturbance: bool = False, mismatch=None, seed: int = 0, duration: float | None = None,
              *, record=None, view: bool = False, progress: bool = False, substeps_log: bool | None = None,
-             physics_dt: float | None = None) -> Trajectory:
+             physics_dt: float | None = None, physics_integrator: str | None = None) -> Trajectory:
     """Run ``scenario`` in closed loop and return its :class:`Trajectory`.
 
     Args:
@@ -75,6 +75,8 @@ def simulate(scenario, controller: Callable | None = None, plant: str = "mujoco"
         progress: show a progress bar.
         substeps_log: keep the state at every physics step (default: the scenario's choice).
         physics_dt: MuJoCo timestep [s] (default :data:`quadsim.plant.PHYSICS_DT`).
+        physics_integrator: MuJoCo's integrator (default ``"rk4"``;
+            :attr:`quadsim.plant.MujocoPlant.INTEGRATORS`).
     """
     from .plant import make_plant
     from .scenarios import scenario as _get
@@ -90,6 +92,8 @@ def simulate(scenario, controller: Callable | None = None, plant: str = "mujoco"
     kw = {"substeps_log": substeps_log}
     if physics_dt is not None:
         kw["physics_dt"] = physics_dt
+    if physics_integrator is not None:
+        kw["integrator"] = physics_integrator
     pl = make_plant(plant, p, mm, **kw)
     ctrl = sc.controller() if controller is None else controller
     nx, nu = p.nx, p.nu
@@ -137,7 +141,8 @@ def simulate(scenario, controller: Callable | None = None, plant: str = "mujoco"
             waypoints=sc.waypoints, mismatch=mm.as_dict(), params=p.as_dict(), kind=p.kind,
             seed=int(seed), disturbance=bool(disturbance), status=status, error=error,
             failed_step=failed,
-            meta={"wall_time_s": _time.perf_counter() - wall0, "mismatch_str": str(mm)},
+            meta={"wall_time_s": _time.perf_counter() - wall0, "mismatch_str": str(mm),
+                  "physics_integrator": getattr(pl, "integrator", None)},
         )
 
     try:

@@ -49,3 +49,24 @@ def test_cup_mass_estimate_finds_the_plants_cup(seated_run):
     np.testing.assert_allclose(traj.controls[0], first.controls[0], atol=1e-12)  # the same first plan
     assert ctrl2.p.mc == pytest.approx(1.1 * sc.params.mc, rel=1e-4)
     assert ctrl2.mass_estimates[0] == pytest.approx(1.1 * sc.params.mc, rel=1e-3)  # from one transition
+
+
+def test_both_scenarios_on_plants_integrated_like_a_default_mjcf():
+    """An outside MJCF would likely use MuJoCo's Euler or implicitfast integrator, not RK4:
+    the controller's model (RK4 at 20 ms) then mismatches the plant by the plant's own
+    integration error.  Measured (docs/chardonnay.md): `chardonnay` meets every criterion but
+    the kept one, 83.88-83.97 % (the upright optimum leaves 0.04 points of margin);
+    `chardonnay_seated` keeps 82.07-82.09 % and meets every criterion.  Before the soft
+    terminal condition from 20 steps out (it was 10), implicitfast at 2 ms ended 8 cm and
+    0.37 m/s off the target in a fresh process (not in every process: ProxSuite's run-to-run
+    differences decide it)."""
+    plain = quadsim.scenario("chardonnay")
+    traj = quadsim.simulate(plain, plant="mujoco", physics_integrator="implicitfast", physics_dt=0.002)
+    failed = [c for c in plain.evaluate(traj)["checks"] if not c["passed"]]
+    assert all(c["name"].startswith("drink kept") for c in failed), failed
+    assert spill.kept_percent(traj) > 83.8
+    assert traj.meta["physics_integrator"] == "implicitfast"
+    seated = quadsim.scenario("chardonnay_seated")
+    traj = quadsim.simulate(seated, plant="mujoco", physics_integrator="euler")
+    result = seated.evaluate(traj)
+    assert result["passed"], [c for c in result["checks"] if not c["passed"]]

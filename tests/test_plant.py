@@ -161,3 +161,24 @@ def test_malformed_model_file_names_the_file_and_mujoco_message(tmp_path, monkey
 def test_control_period_must_be_a_multiple_of_the_physics_step():
     with pytest.raises(ValueError, match="whole multiple"):
         MujocoPlant(P, physics_dt=0.003)
+
+
+def test_the_plant_integrator_can_be_chosen_and_is_checked():
+    """``integrator``: MuJoCo's Euler at 1 ms departs from the RK4 plant by its first-order
+    error (small, not zero); an unknown name and the analytic plant are refused."""
+    us = _open_loop(200, seed=3)
+    rk, eu = MujocoPlant(P), MujocoPlant(P, integrator="euler")
+    assert rk.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+    assert eu.model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+    za, zb = rk.reset(np.zeros(6)), eu.reset(np.zeros(6))
+    gap = 0.0
+    for u in us:
+        za, zb = rk.step(u), eu.step(u)
+        gap = max(gap, np.linalg.norm(za[[0, 2]] - zb[[0, 2]]))
+    assert 1e-6 < gap < 1e-2
+    with pytest.raises(ValueError, match="valid: rk4, euler"):
+        MujocoPlant(P, integrator="verlet")
+    from quadsim.plant import make_plant
+
+    with pytest.raises(ValueError, match="MuJoCo plant only"):
+        make_plant("model", P, integrator="euler")
