@@ -119,11 +119,11 @@ def build(name: str) -> Scenario:
         raise ValueError(f"{name!r} is not built by quadsim.scenarios.chardonnay")
     seated = name == "chardonnay_seated"
     p = get_params("chardonnay2021")
-    # seated: the LM first solve with screening, 27 SQP iterations (measured 1.75 s, plan
-    # 82.16 %, closed loop 82.11 %; 24 iterations stop one chunk short: 81.49 %), see
-    # docs/chardonnay.md "Speed pass 3"
+    # seated: the LM first solve with screening, 25 SQP iterations (measured 1.54-1.71 s,
+    # plan 82.15 %, closed loop 82.10 %; 27 iterations: 1.80-2.24 s, 82.11 %; 24 stop one
+    # iteration short: 81.51 %), see docs/chardonnay.md "Speed pass 3"
     options = ({"min_compression": SEATED_CONTROLLER_MARGIN, "first_screen": True,
-                "first_iterations": 27} if seated else {})
+                "first_iterations": 25} if seated else {})
     desc = ("Flying Chardonnay: rest-to-rest shift of 4 m north in 2 s (100 steps at 50 Hz), "
             "thrust in [0, 80] N, shrinking-horizon NLMPC minimising the largest cup tilt "
             "(course spill rule)")
