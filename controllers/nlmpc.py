@@ -324,15 +324,33 @@ class ChardonnayNLMPC:
         self.mass_fit_rejected = False
         self._boosts = 0               # re-optimising re-solves after a mass change so far
         self._best_score = np.inf   # largest flown tilt of the best iterate of the last chunked solve
+        self._memo_cache = {}
         warm_up_kernels()
 
     # ---- the optimal control problem ---------------------------------------------------
+    def _model(self, kind: str, x, u):
+        """``ch.discrete_step`` (``kind="step"``) or ``ch.jacobians`` of the model, memoized on
+        the last few arguments: one SQP iteration evaluates them at the same points for the
+        stabilising gains, the dynamics and the rod-force rows (callers do not modify the
+        returned arrays)."""
+        x = np.ascontiguousarray(x, dtype=float)
+        u = np.ascontiguousarray(u, dtype=float)
+        key = (kind, x.shape, x.tobytes(), u.tobytes(), self.p)
+        hit = self._memo_cache.get(key)
+        if hit is None:
+            f = ch.discrete_step if kind == "step" else ch.jacobians
+            hit = f(x, u, self.p, self.options.method)
+            if len(self._memo_cache) >= 8:
+                self._memo_cache.clear()
+            self._memo_cache[key] = hit
+        return hit
+
     def _gains(self, xr, ur, prestabilize=None):
         """TVLQR gains ``K [N, 2, 8]`` along the warm start (the shared Riccati pass)."""
         o = self.options
         if not (o.prestabilize if prestabilize is None else prestabilize):
             return np.zeros((len(ur), ch.NU, ch.NX))
-        A, B = ch.jacobians(xr[:-1], ur, self.p, o.method)
+        A, B = self._model("jac", xr[:-1], ur)
         N = len(ur)
         Q = np.broadcast_to(np.eye(ch.NX) * o.lqr_state_weight, (N, ch.NX, ch.NX))
         R = np.broadcast_to(np.eye(ch.NU) * o.lqr_control_weight, (N, ch.NU, ch.NU))
@@ -352,12 +370,12 @@ class ChardonnayNLMPC:
 
         def dynamics(z, v, k):
             out = np.empty_like(z)
-            out[:, :ch.NX] = ch.discrete_step(z[:, :ch.NX], thrust(z, v, k), p, o.method)
+            out[:, :ch.NX] = self._model("step", z[:, :ch.NX], thrust(z, v, k))
             out[:, S] = z[:, S] + v[:, ch.NU]
             return out
 
         def jacobians(z, v, k):
-            A8, B8 = ch.jacobians(z[:, :ch.NX], thrust(z, v, k), p, o.method)
+            A8, B8 = self._model("jac", z[:, :ch.NX], thrust(z, v, k))
             M = len(z)
             A = np.zeros((M, NXA, NXA))
             B = np.zeros((M, NXA, NUA))
@@ -430,14 +448,14 @@ class ChardonnayNLMPC:
 
         def fun(z, v, k):
             x, u = z[:, :ch.NX], thrust(z, v, k)
-            x1 = ch.discrete_step(x, u, p, o.method)
+            x1 = self._model("step", x, u)
             return np.stack([ch.rod_force(x, u, p), ch.rod_force(x1, u, p)], -1) + fmin
 
         def jac(z, v, k):
             x, u = z[:, :ch.NX], thrust(z, v, k)
             Kk = K[k]
-            x1 = ch.discrete_step(x, u, p, o.method)
-            A8, B8 = ch.jacobians(x, u, p, o.method)
+            x1 = self._model("step", x, u)
+            A8, B8 = self._model("jac", x, u)
             Fx0, Fu0 = ch.rod_force_jacobians(x, u, p)
             Fx1, Fu1 = ch.rod_force_jacobians(x1, u, p)
             # total derivatives through u = off + K x + v

@@ -181,3 +181,19 @@ def test_first_solve_from_a_start_not_at_rest_reaches_the_target(seed):
     err = np.abs(xs[-1] - TARGET)[[ch.RN, ch.RD, ch.VN, ch.VD, ch.TH, ch.GA]]
     assert np.all(err <= 0.02), err
     assert np.max(np.abs(ch.cup_tilt(xs))) < 0.6            # about 84 % kept, as from rest
+
+
+def test_model_memo_returns_the_model_and_follows_a_changed_cup_mass():
+    """``_model`` (memoized step and Jacobians): equal to the model's own functions, and a
+    new cup mass in the controller's model (the estimate) is never answered from the cache."""
+    ctrl = ChardonnayNLMPC(P, steps=6, target=TARGET)
+    x = RNG.standard_normal((6, ch.NX)) * 0.1
+    u = np.tile([11.0, 9.5], (6, 1))
+    A, B = ctrl._model("jac", x, u)
+    A0, B0 = ch.jacobians(x, u, P, "rk4")
+    np.testing.assert_array_equal(A, A0)
+    np.testing.assert_array_equal(B, B0)
+    np.testing.assert_array_equal(ctrl._model("step", x, u), ch.discrete_step(x, u, P, "rk4"))
+    ctrl.p = P.replace(mc=1.1 * P.mc)
+    np.testing.assert_array_equal(ctrl._model("step", x, u), ch.discrete_step(x, u, ctrl.p, "rk4"))
+    assert not np.allclose(ctrl._model("step", x, u), ch.discrete_step(x, u, P, "rk4"))
