@@ -721,7 +721,7 @@ class ChardonnayNLMPC:
 
     # ---- the controller --------------------------------------------------------------------
     def _update_mass(self) -> bool:
-        """Three Gauss-Newton steps of the least-squares cup-mass fit to the flown transitions.
+        """Up to three Gauss-Newton steps of the least-squares cup-mass fit to the flown transitions.
 
         ``min_m  sum_k |x_{k+1} - f(x_k, u_k; m)|^2 + w (m - m_0)^2`` (``w`` the
         prior weight): the derivative ``df/dm`` by central differences.  Returns
@@ -742,8 +742,10 @@ class ChardonnayNLMPC:
         for _ in range(3):  # f is nonlinear in m (M = md + mc divides): a few GN steps
             r = x1 - pred(m_new)
             J = (pred(m_new + h) - pred(m_new - h)) / (2 * h)
-            m_new = m_new + (float(np.sum(J * r)) + w * (m0 - m_new)) / (float(np.sum(J * J)) + w)
-            m_new = float(np.clip(m_new, 0.5 * m0, 2.0 * m0))
+            step = (float(np.sum(J * r)) + w * (m0 - m_new)) / (float(np.sum(J * J)) + w)
+            m_new = float(np.clip(m_new + step, 0.5 * m0, 2.0 * m0))
+            if abs(step) < 1e-10 * m0:   # converged (every step after the first, typically)
+                break
         residual = float(np.max(np.abs(x1 - pred(m_new))))
         self.mass_fit_residuals.append(residual)
         if residual > o.mass_fit_tol:
