@@ -138,7 +138,7 @@ class NLMPCOptions:
             has to absorb whatever the model got wrong (a cup-mass error, wind).
         backend: the SQP's QP form, ``"sparse"`` (stacked) or ``"condensed"``.
         proximal: weight [1/N^2] of a proximal term ``rho/2 |du|^2`` on the thrust step
-            (Levenberg-Marquardt damping, passed through the SQP's Hessian hook): the
+            (Levenberg-Marquardt damping, the SQP's ``OCP.step_proximal``): the
             Gauss-Newton QP of a min-max problem is almost an LP whose steps jump from
             vertex to vertex; the damping makes the iteration settle.  It vanishes at a
             solution (the step is zero), so it does not change the answer.
@@ -431,15 +431,8 @@ class ChardonnayNLMPC:
                                                self.target, self.target, [N],
                                                soft=o.terminal_penalty, name="terminal"))
         x0a = np.concatenate([x0, [s0]])
-        hook = None
-        if proximal > 0:
-            def hook(z, v, k, lam):
-                M = len(z)
-                Huu = np.zeros((M, NUA, NUA))
-                Huu[:, 0, 0] = Huu[:, 1, 1] = proximal
-                return np.zeros((M, NXA, NXA)), np.zeros((M, NXA, NUA)), Huu
         return OCP(dynamics, jacobians, cost, x0a, u_lo=u_lo, u_hi=u_hi, z_lo=z_lo, z_hi=z_hi,
-                   constraints=tuple(cons), dynamics_hessian=hook), thrust
+                   constraints=tuple(cons), step_proximal=[proximal, proximal, 0.0]), thrust
 
     def _seated_constraint(self, thrust, K, N):
         """``F(x_k, u_k) + F_min <= 0`` and the same at the end of the step, ``F(x_{k+1}, u_k)``."""

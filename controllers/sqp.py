@@ -238,6 +238,9 @@ class OCP:
             Hzu [M, nx, nu], Huu [M, nu, nu])``, the second derivatives of
             ``lam' f(z, u, k)``; with it the QP uses the exact Lagrangian Hessian
             (convexified by a diagonal shift when indefinite), without it Gauss-Newton.
+        step_proximal: weight(s) broadcastable to ``[N, nu]`` of a Levenberg-Marquardt term
+            ``1/2 du' diag(w) du`` on the control step: added to the QP's Hessian only (not
+            to the cost or its gradient), so it vanishes at a solution and damps the steps.
     """
 
     dynamics: Callable
@@ -250,6 +253,7 @@ class OCP:
     z_hi: np.ndarray = np.inf
     constraints: tuple = ()
     dynamics_hessian: Callable | None = None
+    step_proximal: np.ndarray = 0.0
 
     def __post_init__(self):
         N, nu = self.cost.uref.shape
@@ -260,6 +264,7 @@ class OCP:
         object.__setattr__(self, "z_lo", np.broadcast_to(np.asarray(self.z_lo, float), (N + 1, nx)))
         object.__setattr__(self, "z_hi", np.broadcast_to(np.asarray(self.z_hi, float), (N + 1, nx)))
         object.__setattr__(self, "constraints", tuple(self.constraints))
+        object.__setattr__(self, "step_proximal", np.broadcast_to(np.asarray(self.step_proximal, float), (N, nu)))
         for c in self.constraints:
             if c.stages.min() < 0 or c.stages.max() > N:
                 raise ValueError(f"{c.name}: stages must lie in 0..{N}")
@@ -768,6 +773,8 @@ class SQP:
             Q = (np.einsum("ki,ij->kij", Q, np.eye(nx)) if Q.ndim == 2 else Q.copy())
             R = (np.einsum("ki,ij->kij", R, np.eye(nu)) if R.ndim == 2 else R.copy())
             S = np.zeros((N, nx, nu))
+        if np.any(ocp.step_proximal):
+            R = R + (ocp.step_proximal if R.ndim == 2 else np.einsum("ki,ij->kij", ocp.step_proximal, np.eye(nu)))
         if ocp.dynamics_hessian is not None:
             # exact Lagrangian Hessian: add lam_{k+1}' d2f_k, with the costates of
             # the current multipliers (lam_N = gz_N + Gz'mu, lam_k = gz_k + Gz'mu + A_k'lam_{k+1})

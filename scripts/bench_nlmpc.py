@@ -41,6 +41,17 @@ from quadsim.scenarios.chardonnay import controller_for  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def calibration() -> float:
+    """Seconds for a fixed numpy workload (100 products of 300 x 300 matrices), taken right
+    before each run: this machine's speed drifts by tens of percent between runs (a shared
+    host), and the column says whether a slow run was the machine or the code."""
+    a = np.random.default_rng(0).random((300, 300))
+    t = time.perf_counter()
+    for _ in range(100):
+        a @ a
+    return time.perf_counter() - t
+
+
 def load() -> str:
     try:
         return " ".join(f"{x:.2f}" for x in os.getloadavg())
@@ -84,7 +95,7 @@ def main(argv=None) -> None:
     print(f"load average before: {load()}  (2 cores; the machine may be shared)")
     print(f"{'scenario':18s} {'run':>3s} {'first [s]':>9s} {'median [ms]':>11s} {'p95 [ms]':>9s} "
           f"{'max [ms]':>9s} {'CPU first [s]':>13s} {'CPU median [ms]':>15s} {'SQP it.':>7s} "
-          f"{'fallbacks':>9s} {'kept %':>7s}")
+          f"{'fallbacks':>9s} {'kept %':>7s} {'calib [s]':>9s}")
     for name in args.scenario:
         sc = quadsim.scenario(name)
         for r in range(args.repeat):
@@ -93,6 +104,7 @@ def main(argv=None) -> None:
             kw = dict(args.options, **({"first_iterations": 3} if args.quick else {}))
             if args.gauss_newton:
                 kw.update(first_lm=None, effort_weight=1e-6, first_iterations=kw.get("first_iterations", 30))
+            calib = calibration()
             ctrl = _CPUTimed(controller_for(sc, **kw))
             traj = quadsim.simulate(sc, controller=ctrl, plant=args.plant, duration=dur)
             cpu = np.asarray(ctrl.cpu[:len(traj.solver["solve_time"])])
@@ -106,12 +118,12 @@ def main(argv=None) -> None:
                    "median_cpu_ms": float(np.median(cpu[1:]) * 1e3) if len(cpu) > 1 else float("nan"),
                    "iterations_first": float(traj.solver["iterations"][0]),
                    "fallbacks": int(np.sum(traj.solver["status"] == 5)),
-                   "kept_percent": spill.kept_percent(traj), "load": load()}
+                   "kept_percent": spill.kept_percent(traj), "load": load(), "calibration_s": calib}
             rows.append(row)
             print(f"{name:18s} {r:3d} {row['first_s']:9.2f} {row['median_ms']:11.1f} {row['p95_ms']:9.1f} "
                   f"{row['max_ms']:9.1f} {row['first_cpu_s']:13.2f} {row['median_cpu_ms']:15.1f} "
                   f"{row['iterations_first']:7.0f} {row['fallbacks']:9d} "
-                  f"{row['kept_percent']:7.2f}")
+                  f"{row['kept_percent']:7.2f} {calib:9.3f}")
     print(f"load average after: {load()}")
     (args.out / "bench_nlmpc.json").write_text(json.dumps(rows, indent=1))
 

@@ -243,3 +243,18 @@ def test_fd_dynamics_hessian_matches_the_analytic_one():
     approx = fd_dynamics_hessian(ocp.jacobians)(z, u, k, lam)
     for a, b in zip(exact, approx):
         np.testing.assert_allclose(b, a, atol=1e-8)       # central differences, eps = 1e-5
+
+
+def test_step_proximal_damps_the_step_and_keeps_the_solution():
+    """``OCP.step_proximal``: a Levenberg-Marquardt term on the control step, in the QP's
+    Hessian only: one iteration moves less than without it, and the SQP still converges to
+    the same point (the term vanishes there)."""
+    ocp, _, opts = _soft_floor_problem()
+    damped = replace(ocp, step_proximal=0.1)
+    ref = SQP(opts).solve(ocp)
+    res = SQP(replace(opts, max_iter=400)).solve(damped)
+    assert ref.status is SQPStatus.CONVERGED and res.status is SQPStatus.CONVERGED, res.log[-1]
+    np.testing.assert_allclose(res.z, ref.z, atol=1e-7)
+    steps = [np.linalg.norm(SQP(replace(opts, max_iter=1)).solve(replace(ocp, step_proximal=w)).u)
+             for w in (0.0, 0.1, 1.0, 10.0)]                # from u = 0: the first step itself
+    assert all(b < a for a, b in zip(steps, steps[1:])), steps
