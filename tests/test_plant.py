@@ -87,14 +87,18 @@ def test_mujoco_against_the_euler_model_plant():
     with these thrusts the positions differ by a few millimetres, and halving
     dt roughly halves the gap (first order).  We bound it at 1 cm.
     """
-    us = _open_loop(200, seed=3)
-    pm, pe = MujocoPlant(P), ModelPlant(P)
-    zm, ze = pm.reset(np.zeros(6)), pe.reset(np.zeros(6))
+    gap = _largest_position_gap(MujocoPlant(P), ModelPlant(P), _open_loop(200, seed=3))
+    assert 1e-5 < gap < 1e-2
+
+
+def _largest_position_gap(a, b, us) -> float:
+    """Largest distance between the positions of two plants driven by the same thrusts from rest."""
+    za, zb = a.reset(np.zeros(6)), b.reset(np.zeros(6))
     gap = 0.0
     for u in us:
-        zm, ze = pm.step(u), pe.step(u)
-        gap = max(gap, np.linalg.norm(zm[[0, 2]] - ze[[0, 2]]))
-    assert 1e-5 < gap < 1e-2
+        za, zb = a.step(u), b.step(u)
+        gap = max(gap, np.linalg.norm(za[[0, 2]] - zb[[0, 2]]))
+    return gap
 
 
 def test_halving_the_physics_step_changes_a_10s_run_by_less_than_1e_4_m():
@@ -166,16 +170,10 @@ def test_control_period_must_be_a_multiple_of_the_physics_step():
 def test_the_plant_integrator_can_be_chosen_and_is_checked():
     """``integrator``: MuJoCo's Euler at 1 ms departs from the RK4 plant by its first-order
     error (small, not zero); an unknown name and the analytic plant are refused."""
-    us = _open_loop(200, seed=3)
     rk, eu = MujocoPlant(P), MujocoPlant(P, integrator="euler")
     assert rk.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
     assert eu.model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
-    za, zb = rk.reset(np.zeros(6)), eu.reset(np.zeros(6))
-    gap = 0.0
-    for u in us:
-        za, zb = rk.step(u), eu.step(u)
-        gap = max(gap, np.linalg.norm(za[[0, 2]] - zb[[0, 2]]))
-    assert 1e-6 < gap < 1e-2
+    assert 1e-6 < _largest_position_gap(rk, eu, _open_loop(200, seed=3)) < 1e-2
     with pytest.raises(ValueError, match="valid: rk4, euler"):
         MujocoPlant(P, integrator="verlet")
     from quadsim.plant import make_plant
