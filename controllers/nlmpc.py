@@ -175,6 +175,10 @@ class NLMPCOptions:
             best flown chunk kept).  Heavily damped QPs need about 40 instead of 160
             ProxSuite iterations; measured on this machine: 1.5 s and 84.04 % kept against
             3.7-4.2 s and 84.08 % (docs/chardonnay.md, "Speed pass 3").
+        first_guess: the first solve's warm start: ``"hover_lqr"`` (hover flown from the start
+            under the hover LQR) or ``"hover_open_loop"`` (hover thrust flown open loop, the
+            guess before 15 Dec: from a start off rest the cup falls over in it; a diverse
+            guess for a multistart, where it led to inverted manoeuvres, README).
         first_screen: screening (``step_screen``) in the LM first solve too: its damped
             steps are short, so rows far from their bounds stay inactive (the seated
             OCP's first solve 2.8 -> 1.8 s).
@@ -228,6 +232,7 @@ class NLMPCOptions:
     qp_max_iter: tuple = (200, 1500)
     step_qp_max_iter: tuple = (30, 300)
     first_screen: bool = False
+    first_guess: str = "hover_lqr"
 
 
 class _RobustDenseQP(DenseQP):
@@ -634,7 +639,13 @@ class ChardonnayNLMPC:
             # hover from x0 under the hover LQR: an open-loop hover rollout from a start
             # that is not exactly at rest lets the cup fall over (it is an inverted
             # pendulum), and a first solve from that guess was measured to fail
-            xr, ur = self._fly_law(x0, *hover_initial_guess(self.p, self.steps, self.target))
+            xr, ur = hover_initial_guess(self.p, self.steps, self.target)
+            if o.first_guess == "hover_lqr":
+                xr, ur = self._fly_law(x0, xr, ur)
+            elif o.first_guess == "hover_open_loop":
+                xr = ch.rollout(x0, ur, self.p, o.method)
+            else:
+                raise ValueError(f"first_guess must be 'hover_lqr' or 'hover_open_loop', got {o.first_guess!r}")
             sigma = np.zeros(self.steps)
         self._past_tilt = abs(float(ch.cup_tilt(x0)))
         if o.first_lm is not None:

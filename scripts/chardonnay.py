@@ -10,10 +10,10 @@ headwind on the plant, ``--cup-mass 1.1`` a heavier cup on the plant,
 plant (damping ratio 0.05; the controller does not know about it): the report
 then adds the kept drink the slosh body implies (rim rule on its angle) and
 when it empties, next to the one-way estimate driven by the same motion.
-``--multistart K`` plans from the best of K Gauss-Newton first solves started
-from slightly perturbed states (seeded; ``--multistart-scale``) plus the
-default one, re-solved from the true start: under the course rule it finds
-manoeuvres that invert the drone (README, "Why ... ~84 %").
+``--multistart K`` plans from the best of 2 K Gauss-Newton first solves started
+from K slightly perturbed states (seeded; ``--multistart-scale``; two warm
+starts each) plus the default one, re-solved from the true start: under the
+course rule it finds manoeuvres that invert the drone (README, "Why ... ~84 %").
 
     .venv/bin/python scripts/chardonnay.py [--scenario chardonnay chardonnay_seated]
         [--cd 0.01] [--wind 0] [--cup-mass 1] [--slosh ZETA] [--multistart K] [--out runs/chardonnay]
@@ -90,8 +90,9 @@ def plot(traj, path: Path) -> Path:
 
 
 def multistart(sc, k: int, scale: float, seed: int = 0):
-    """A controller planned from the best of the default first solve and ``k`` Gauss-Newton
-    first solves from starts perturbed by ``scale`` (seeded), each re-solved from the
+    """A controller planned from the best of the default first solve and ``2 k`` Gauss-Newton
+    first solves from ``k`` starts perturbed by ``scale`` (seeded), each with the hover-LQR
+    and the open-loop hover guess (``NLMPCOptions.first_guess``), each re-solved from the
     true start (``ChardonnayNLMPC.plan_from_guess``).
 
     A candidate counts when its plan, flown on the model from the true start, reaches
@@ -104,10 +105,12 @@ def multistart(sc, k: int, scale: float, seed: int = 0):
     rng = np.random.default_rng(seed)
     x_true = np.asarray(sc.x0, float)
     starts = [x_true] + [x_true + scale * rng.standard_normal(len(x_true)) for _ in range(k)]
+    probes = [(0, x_true, {})] + [(j, x0, {"first_lm": None, "effort_weight": 1e-6, "first_guess": guess})
+                                  for j, x0 in enumerate(starts[1:], 1)
+                                  for guess in ("hover_lqr", "hover_open_loop")]
     best, rows = None, []
-    for j, x0 in enumerate(starts):
-        probe = controller_for(sc, cache_first_plan=False, **({} if j == 0 else
-                                                              {"first_lm": None, "effort_weight": 1e-6}))
+    for j, x0, opts in probes:
+        probe = controller_for(sc, cache_first_plan=False, **opts)
         probe.plan_from(x0)
         ctrl = probe
         if j:
@@ -116,12 +119,13 @@ def multistart(sc, k: int, scale: float, seed: int = 0):
         xs, _ = ctrl.flown_plan(x_true)
         err = float(np.max(np.abs(xs[-1] - ctrl.target)))
         tilt = float(np.max(np.abs(cup_tilt(xs))))
-        rows.append({"start": j, "terminal_error": err, "max_tilt_rad": tilt,
+        guess = opts.get("first_guess", "default")
+        rows.append({"start": j, "guess": guess, "terminal_error": err, "max_tilt_rad": tilt,
                      "theta_range_rad": [float(xs[:, 2].min()), float(xs[:, 2].max())]})
-        print(f"   multistart {j}: max |alpha| {tilt:.4f} rad, terminal error {err:.3f}, "
+        print(f"   multistart {j} ({guess}): max |alpha| {tilt:.4f} rad, terminal error {err:.3f}, "
               f"theta in [{xs[:, 2].min():+.2f}, {xs[:, 2].max():+.2f}] rad")
         if err <= 0.02 and (best is None or tilt < best[0]):
-            best = (tilt, j, ctrl)
+            best = (tilt, (j, guess), ctrl)
     if best is None:
         raise RuntimeError("no multistart plan reaches the target")
     return best[2], {"starts": rows, "chosen": best[1], "scale": scale, "seed": seed}

@@ -181,6 +181,8 @@ def test_first_solve_from_a_start_not_at_rest_reaches_the_target(seed):
     err = np.abs(xs[-1] - TARGET)[[ch.RN, ch.RD, ch.VN, ch.VD, ch.TH, ch.GA]]
     assert np.all(err <= 0.02), err
     assert np.max(np.abs(ch.cup_tilt(xs))) < 0.6            # about 84 % kept, as from rest
+    with pytest.raises(ValueError, match="first_guess"):
+        ChardonnayNLMPC(P, steps=6, options=NLMPCOptions(first_guess="nope")).plan_from(x0)
 
 
 def test_model_memo_returns_the_model_and_follows_a_changed_cup_mass():
