@@ -60,7 +60,7 @@ from quadsim.planar import NU, NX, TH, hover_control, jacobians
 
 from .riccati import backward_pass
 
-__all__ = ["LQRGain", "dlqr", "wrench_matrix", "allocate_attitude_priority", "allocate_clip", "allocate_weighted",
+__all__ = ["LQRGain", "dlqr", "kick_size", "wrench_matrix", "allocate_attitude_priority", "allocate_clip", "allocate_weighted",
            "lqr_control", "LQRController", "hover_lqr", "integral_augmented"]
 
 
@@ -201,6 +201,13 @@ def allocate_clip(T, tau, p: PlanarParams) -> np.ndarray:
     T = np.asarray(T, float)
     d = np.asarray(tau, float) / (2.0 * p.arm)
     return np.clip(np.stack([0.5 * T + d, 0.5 * T - d], axis=-1), p.u_min, p.u_max)
+
+
+def kick_size(z, z_pred) -> float:
+    """The kick test of the hover and circle controllers: ``max(|dvx|, |dvy|, |domega|/2)`` of
+    the measured state ``z`` against the model's one-step prediction ``z_pred`` ([6] each)."""
+    e = np.asarray(z, float) - np.asarray(z_pred, float)
+    return max(abs(e[1]), abs(e[3]), abs(e[5]) / 2.0)
 
 
 def state_error(z, z_ref) -> np.ndarray:
@@ -457,8 +464,7 @@ class ActuatorPredictor:
         # Mass estimate from the last step (the thrust that acted: f_prev).
         kick = False
         if self.z_prev is not None and self.z_pred_prev is not None:
-            err = z - self.z_pred_prev
-            kick = max(abs(err[1]), abs(err[3]), abs(err[5]) / 2.0) > self.kick_threshold
+            kick = kick_size(z, self.z_pred_prev) > self.kick_threshold
             if self.estimate_mass and not kick:
                 T = float(self.f_prev.sum())
                 acc = (z[3] - self.z_prev[3]) / p.dt + p.gravity
@@ -776,8 +782,7 @@ class KickRecoveryHover:
         kick = i == 0
         if self.prev is not None:
             zp = discrete_step(self.prev[0], self.prev[1], pm, self.method)
-            dv = z[[1, 3, 5]] - zp[[1, 3, 5]]
-            kick = kick or max(abs(dv[0]), abs(dv[1]), 0.5 * abs(dv[2])) > self.kick_threshold
+            kick = kick or kick_size(z, zp) > self.kick_threshold
         if kick:
             self.candidate = self.i_kick = i
             if self.plan is not None and not self._gates():

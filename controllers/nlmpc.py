@@ -512,7 +512,7 @@ class ChardonnayNLMPC:
             done += max(1, res.iterations)
             if res.status in (SQPStatus.QP_FAILED, SQPStatus.INFEASIBLE):
                 break
-            xs, us = self._fly(x0, res.u, thrust)
+            xs, us = self._fly_law(x0, xr, ur + res.u[:, :ch.NU], K)
             err = np.abs(xs[-1] - self.target)
             score = float(np.max(np.abs(ch.cup_tilt(xs))))
             if np.all(err[[ch.RN, ch.RD, ch.VN, ch.VD]] <= 0.02) and np.all(err[[ch.TH, ch.GA]] <= 0.02) \
@@ -525,19 +525,6 @@ class ChardonnayNLMPC:
             u = thrust(res.z[:-1], res.u, np.arange(N))
             return res, res.z[:, :ch.NX].copy(), np.clip(u, self.p.u_min, self.p.u_max), res.u[:, ch.NU].copy()
         return best
-
-    def _fly(self, x0, v, thrust):
-        """The model flown from ``x0`` under ``u_k = clip(u_ref + K (x_k - x_ref) + v_k)``."""
-        N = len(v)
-        xs = np.empty((N + 1, ch.NX))
-        us = np.empty((N, ch.NU))
-        xs[0] = x0
-        za = np.zeros((1, NXA))
-        for k in range(N):
-            za[0, :ch.NX] = xs[k]
-            us[k] = np.clip(thrust(za, v[k:k + 1], np.array([k]))[0], self.p.u_min, self.p.u_max)
-            xs[k + 1] = ch.discrete_step(xs[k], us[k], self.p, self.options.method)
-        return xs, us
 
     # ---- the first, full-horizon solve ----------------------------------------------------
     def _cache_key(self, x0):
@@ -573,8 +560,11 @@ class ChardonnayNLMPC:
             raise RuntimeError("no plan yet: call plan_from (or the controller) first")
         return self._fly_law(x0, self._x_ref, self._u_ref)
 
-    def _fly_law(self, x0, xr, ur):
-        K = self._gains(xr, ur)
+    def _fly_law(self, x0, xr, ur, K=None):
+        """The model flown from ``x0`` under ``u_k = clip(ur_k + K_k (x_k - xr_k))`` (``K``: the
+        TVLQR gains along ``(xr, ur)`` unless given; a plan's corrections ``v`` enter as
+        ``ur + v``)."""
+        K = self._gains(xr, ur) if K is None else K
         xs = np.empty_like(xr)
         us = np.empty_like(ur)
         xs[0] = x0

@@ -38,7 +38,7 @@ import numpy as np
 from quadsim.params import PlanarParams
 from quadsim.planar import NX, TH, discrete_step, jacobians
 
-from .lqr import allocate_weighted, dlqr, integral_augmented, lqr_control, state_error
+from .lqr import allocate_weighted, dlqr, integral_augmented, kick_size, lqr_control, state_error
 from .riccati import backward_pass
 
 __all__ = ["TVLQRPlan", "plan_tvlqr", "TVLQRController", "RecoveryReplanner"]
@@ -421,9 +421,8 @@ class RecoveryReplanner:
         miss = rate_miss = 0.0
         if self.prev is not None:
             zp = discrete_step(self.prev[0], self.prev[1], self.p.replace(mass=self.mass_estimate), self.method)
-            dv = z[[1, 3, 5]] - zp[[1, 3, 5]]
-            miss = max(abs(dv[0]), abs(dv[1]), 0.5 * abs(dv[2]))
-            rate_miss = abs(dv[2])
+            miss = kick_size(z, zp)
+            rate_miss = abs(z[5] - zp[5])
             kicked = miss > self.kick_threshold
             if not kicked and self.estimate_mass:
                 self._update_estimate(z)

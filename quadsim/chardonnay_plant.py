@@ -48,14 +48,14 @@ import mujoco
 import numpy as np
 
 from .mismatch import Mismatch
-from .plant import PlanarMujoco, configure_thrusters, load_spec, register_mujoco_system
+# SLOSH_SENSOR: sensordata index of the slosh hinge angle (when the body is on)
+from .spill import CUP_HALF_WIDTH, CUP_HEIGHT, SLOSH_SENSOR, slosh_frequency, slosh_mass_fraction
+from .plant import PlanarMujoco, configure_thrusters, load_spec, register_mujoco_system, set_physics_options
 
 __all__ = ["ChardonnayMujoco", "CUP_ACCELEROMETER", "SLOSH_SENSOR", "SloshBody", "slosh_body"]
 
 # columns of sensordata (and of ``traj.fine`` after ``1 + nx``) holding the cup accelerometer
 CUP_ACCELEROMETER = slice(0, 3)
-# sensordata index of the slosh hinge angle (only when the slosh body is on)
-SLOSH_SENSOR = 9
 
 
 @dataclass(frozen=True)
@@ -81,8 +81,6 @@ class SloshBody:
 
 def slosh_body(l: float, mc: float, g: float, zeta: float) -> SloshBody:
     """The pendulum for a cup of half-width ``l/3`` and fill depth ``1.3 l`` on a rod of length ``l``."""
-    from .spill import CUP_HALF_WIDTH, CUP_HEIGHT, slosh_frequency, slosh_mass_fraction
-
     width, depth = 2 * CUP_HALF_WIDTH * l, CUP_HEIGHT * l
     om, f = slosh_frequency(width, depth, g), slosh_mass_fraction(width, depth)
     L, zp = g / om**2, l + 0.5 * depth
@@ -102,10 +100,9 @@ class ChardonnayMujoco:
         self.wind_force = np.zeros(2)  # generalized force CD w on (rn, rd) [N]
         self.slosh: SloshBody | None = None  # the slosh pendulum, when the plant has one
 
-    def build(self, p, mm: Mismatch, physics_dt: float, spec=None) -> "mujoco.MjSpec":
+    def build(self, p, mm: Mismatch, physics_dt: float, spec=None, integrator: str = "rk4") -> "mujoco.MjSpec":
         spec = load_spec(self.filename) if spec is None else spec
-        spec.option.timestep = physics_dt
-        spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
+        set_physics_options(spec, physics_dt, integrator)
         spec.option.gravity = [0.0, 0.0, -p.g]
         md, mc = p.md * mm.mass, p.mc * mm.cup_mass
         J, ld, l = p.J * mm.inertia, p.ld * mm.arm, p.l

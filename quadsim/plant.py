@@ -67,16 +67,26 @@ def configure_thrusters(spec, names, p, mm: Mismatch) -> None:
             act.dynprm[0] = mm.motor_lag
 
 
+MUJOCO_INTEGRATORS = ("rk4", "euler", "implicit", "implicitfast")
+
+
+def set_physics_options(spec, physics_dt: float, integrator: str = "rk4") -> None:
+    """The MuJoCo timestep and integrator of a plant's spec (``integrator`` in :data:`MUJOCO_INTEGRATORS`)."""
+    if integrator not in MUJOCO_INTEGRATORS:
+        raise ValueError(f"unknown MuJoCo integrator {integrator!r}; valid: {', '.join(MUJOCO_INTEGRATORS)}")
+    spec.option.timestep = physics_dt
+    spec.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{integrator.upper()}")
+
+
 class PlanarMujoco:
     """Maps the planar quadrotor's state onto ``models/planar_quadrotor.xml``."""
 
     filename = "planar_quadrotor.xml"
     nx, nu = 6, 2
 
-    def build(self, p, mm: Mismatch, physics_dt: float, spec=None) -> "mujoco.MjSpec":
+    def build(self, p, mm: Mismatch, physics_dt: float, spec=None, integrator: str = "rk4") -> "mujoco.MjSpec":
         spec = load_spec(self.filename) if spec is None else spec
-        spec.option.timestep = physics_dt
-        spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
+        set_physics_options(spec, physics_dt, integrator)
         spec.option.gravity = [0.0, 0.0, -p.gravity]
         body = spec.body("quad")
         body.mass = p.mass * mm.mass
@@ -146,12 +156,10 @@ class MujocoPlant:
     """
 
     name = "mujoco"
-    INTEGRATORS = ("rk4", "euler", "implicit", "implicitfast")
+    INTEGRATORS = MUJOCO_INTEGRATORS
 
     def __init__(self, params, mismatch=None, *, physics_dt: float = PHYSICS_DT,
                  substeps_log: bool = False, integrator: str = "rk4"):
-        if integrator not in self.INTEGRATORS:
-            raise ValueError(f"unknown MuJoCo integrator {integrator!r}; valid: {', '.join(self.INTEGRATORS)}")
         self.params = params
         self.mismatch = Mismatch.coerce(mismatch)
         self.system = _mujoco_system(params.kind)
@@ -161,9 +169,8 @@ class MujocoPlant:
             raise ValueError(f"control period {params.dt} s is not a whole multiple of the "
                              f"physics step {physics_dt} s")
         self.physics_dt = physics_dt
-        self.spec = self.system.build(params, self.mismatch, physics_dt)
+        self.spec = self.system.build(params, self.mismatch, physics_dt, integrator=integrator)
         self.integrator = integrator
-        self.spec.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{integrator.upper()}")
         try:
             self.model = self.spec.compile()
         except Exception as exc:

@@ -38,7 +38,7 @@ __all__ = [
     "rim_level", "course_rule_level", "spill_course_rule", "kept_percent", "tilt_series",
     "rod_force_series", "physical_spill", "max_rod_force",
     "slosh_frequency", "slosh_mass_fraction", "slosh_estimate", "SloshResult",
-    "SLOSH_SENSOR_COLUMN", "has_slosh_body", "slosh_kept",
+    "SLOSH_SENSOR", "SLOSH_SENSOR_COLUMN", "has_slosh_body", "slosh_kept",
 ]
 
 CUP_HEIGHT = 1.3        # in units of the rod length l
@@ -294,19 +294,24 @@ def slosh_estimate(traj, *, omega: float | None = None, zeta: float = 0.02,
             - 2 * zeta * om * dphi
         dphi += h * acc
         phi[k + 1] = phi[k] + h * dphi
-    cap = rim_level(phi, l)
-    level = np.minimum.accumulate(cap)
+    return _rim_result(t, phi, l, om, zeta, L)
+
+
+def _rim_result(t, phi, l, omega, zeta, length) -> SloshResult:
+    """The rim rule ``level <= 1.3 l - (l/3) |tan phi|`` (never recovering) along a slosh angle."""
+    level = np.minimum.accumulate(rim_level(phi, l))
     with np.errstate(over="ignore"):
         tan = np.where(np.abs(phi) >= np.pi / 2, np.inf, np.abs(np.tan(phi)))
     empty = np.nonzero(level <= 0.0)[0]
     return SloshResult(times=t, phi=phi, kept=float(level[-1] / (CUP_HEIGHT * l)),
-                       max_abs_tan=float(np.max(tan)), omega=om, zeta=zeta, length=L,
+                       max_abs_tan=float(np.max(tan)), omega=omega, zeta=zeta, length=length,
                        empty_time=float(t[empty[0]]) if len(empty) else float("nan"))
 
 
 # ---- stretch: the slosh body in the MJCF (two-way coupled) ------------------------------
 
-SLOSH_SENSOR_COLUMN = 1 + _NX + 9  # traj.fine column of the slosh hinge angle (chardonnay_plant.SLOSH_SENSOR)
+SLOSH_SENSOR = 9  # sensordata index of the slosh hinge angle (after the cup accelerometer and the imu)
+SLOSH_SENSOR_COLUMN = 1 + _NX + SLOSH_SENSOR  # its traj.fine column
 
 
 def has_slosh_body(traj) -> bool:
@@ -333,11 +338,4 @@ def slosh_kept(traj) -> SloshResult:
     g = float(traj.params.get("g", 10.0))
     om = slosh_frequency(2 * CUP_HALF_WIDTH * l, CUP_HEIGHT * l, g)
     f = np.asarray(traj.fine)
-    t, phi = f[:, 0], f[:, SLOSH_SENSOR_COLUMN]
-    level = np.minimum.accumulate(rim_level(phi, l))
-    with np.errstate(over="ignore"):
-        tan = np.where(np.abs(phi) >= np.pi / 2, np.inf, np.abs(np.tan(phi)))
-    empty = np.nonzero(level <= 0.0)[0]
-    return SloshResult(times=t, phi=phi, kept=float(level[-1] / (CUP_HEIGHT * l)),
-                       max_abs_tan=float(np.max(tan)), omega=om, zeta=float(traj.mismatch["slosh_zeta"]),
-                       length=g / om**2, empty_time=float(t[empty[0]]) if len(empty) else float("nan"))
+    return _rim_result(f[:, 0], f[:, SLOSH_SENSOR_COLUMN], l, om, float(traj.mismatch["slosh_zeta"]), g / om**2)
